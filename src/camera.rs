@@ -1,0 +1,460 @@
+//! Frames of reference and projection (SPEC sections 1 and 2).
+//!
+//! The world is metres with x east, y up, z north; the camera has x right,
+//! y up, z forward. [`CameraPose`] is the seed's matrix `M` (step 1,
+//! `p_i = M p_i^0`): a rigid world→camera map. [`Projection`] turns pixel
+//! (column i, row j) into a ray and, for the fast algorithm, into the β-slice
+//! of its column and its slope inside that slice.
+
+use glam::{DMat3, DMat4, DVec3};
+use serde::{Deserialize, Serialize};
+
+/// The camera's position and orientation: the seed's world→camera map `M`
+/// (SPEC section 1). All three axes are unit vectors in world coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraPose {
+    /// Eye position, world metres.
+    pub eye: DVec3,
+    /// Camera x axis (right), world.
+    pub right: DVec3,
+    /// Camera y axis (up), world.
+    pub up: DVec3,
+    /// Camera z axis (forward, the viewing direction), world.
+    pub forward: DVec3,
+}
+
+impl CameraPose {
+    /// Builds the pose from heading ψ (degrees clockwise from north), pitch θ
+    /// (nose up positive) and roll φ (right wing down positive), applied in
+    /// that order (SPEC section 1).
+    pub fn from_attitude(eye: DVec3, heading_deg: f64, pitch_deg: f64, roll_deg: f64) -> Self {
+        let (sh, ch) = heading_deg.to_radians().sin_cos();
+        let (sp, cp) = pitch_deg.to_radians().sin_cos();
+        let (sr, cr) = roll_deg.to_radians().sin_cos();
+        let forward = DVec3::new(sh * cp, sp, ch * cp);
+        let right = DVec3::new(ch, 0.0, -sh);
+        let up = DVec3::new(-sh * sp, cp, -ch * sp);
+        // Roll turns right and up about forward; right wing down is positive.
+        let right_rolled = right * cr - up * sr;
+        let up_rolled = up * cr + right * sr;
+        CameraPose {
+            eye,
+            right: right_rolled,
+            up: up_rolled,
+            forward,
+        }
+    }
+
+    /// Builds a pose from three orthonormal axes (used by the flight path,
+    /// whose orientation comes from a quaternion).
+    pub fn from_axes(eye: DVec3, right: DVec3, up: DVec3, forward: DVec3) -> Self {
+        CameraPose {
+            eye,
+            right,
+            up,
+            forward,
+        }
+    }
+
+    /// The rotation part of `M`: rows are right, up, forward.
+    pub fn rotation(&self) -> DMat3 {
+        DMat3::from_cols(self.right, self.up, self.forward).transpose()
+    }
+
+    /// `M p`: a world point in camera coordinates (SPEC section 1).
+    #[inline]
+    pub fn world_to_camera(&self, p: DVec3) -> DVec3 {
+        let q = p - self.eye;
+        DVec3::new(q.dot(self.right), q.dot(self.up), q.dot(self.forward))
+    }
+
+    /// A world direction (or offset) in camera coordinates: `M` without the
+    /// translation. Lengths are unchanged, so radii are too.
+    #[inline]
+    pub fn rotate_to_camera(&self, v: DVec3) -> DVec3 {
+        DVec3::new(v.dot(self.right), v.dot(self.up), v.dot(self.forward))
+    }
+
+    /// `M` as a 4×4 matrix acting on column vectors (for the EXR
+    /// `worldToCamera` attribute and for anyone rebuilding our rays).
+    pub fn world_to_camera_matrix(&self) -> DMat4 {
+        let r = self.rotation();
+        let t = -(r * self.eye);
+        DMat4::from_cols(
+            r.x_axis.extend(0.0),
+            r.y_axis.extend(0.0),
+            r.z_axis.extend(0.0),
+            t.extend(1.0),
+        )
+    }
+}
+
+/// How pixels map to ray directions (SPEC section 2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ProjectionKind {
+    /// Flat image plane, square pixels by default; what a simulator channel uses.
+    Pinhole,
+    /// The seed's own image: equal angles per column (β) and per row (α).
+    Angular,
+}
+
+/// The fixed geometry of one image column: its β-slice (SPEC section 2).
+#[derive(Clone, Copy, Debug)]
+pub struct ColumnSlice {
+    /// cos β_i.
+    pub cos_beta: f64,
+    /// sin β_i.
+    pub sin_beta: f64,
+}
+
+impl ColumnSlice {
+    /// Signed distance of a camera-space point from the slice plane,
+    /// `x cosβ − z sinβ` (seed eqs. 1 and 3; the normal has unit length).
+    #[inline]
+    pub fn signed_distance(&self, p: DVec3) -> f64 {
+        p.x * self.cos_beta - p.z * self.sin_beta
+    }
+
+    /// Coordinate of a camera-space point along the slice's forward line,
+    /// `a = z cosβ + x sinβ` (seed step 4).
+    #[inline]
+    pub fn forward_coordinate(&self, p: DVec3) -> f64 {
+        p.z * self.cos_beta + p.x * self.sin_beta
+    }
+}
+
+/// Pixel→ray geometry of one image size and field of view, with the
+/// per-column and per-row tables of seed step 6 precomputed.
+#[derive(Clone, Debug)]
+pub struct Projection {
+    /// Pinhole or angular.
+    pub kind: ProjectionKind,
+    /// Image width W in pixels (columns).
+    pub width: u32,
+    /// Image height H in pixels (rows).
+    pub height: u32,
+    /// Horizontal field of view, radians.
+    pub fov_x: f64,
+    /// Vertical field of view, radians.
+    pub fov_y: f64,
+    columns: Vec<ColumnSlice>,
+    /// Pinhole: `1/sqrt(1+u_i²)` per column. Angular: 1.
+    column_inv_s: Vec<f64>,
+    /// Pinhole: `v_j`. Angular: `tan α_j`. Per row.
+    row_v: Vec<f64>,
+    /// Unit ray direction inside its slice, `(cos γ, sin γ)`, column-major
+    /// (`i * H + j`), γ being the ray's angle above the slice's forward line.
+    slice_dir: Vec<[f64; 2]>,
+    tan_half_x: f64,
+    tan_half_y: f64,
+}
+
+impl Projection {
+    /// Builds the projection. `fov_y_deg` of `None` means: from the aspect
+    /// ratio with square pixels (pinhole) or equal angles per pixel (angular).
+    pub fn new(
+        kind: ProjectionKind,
+        width: u32,
+        height: u32,
+        fov_x_deg: f64,
+        fov_y_deg: Option<f64>,
+    ) -> Self {
+        let fov_x = fov_x_deg.to_radians();
+        let w = width as f64;
+        let h = height as f64;
+        let fov_y = match (fov_y_deg, kind) {
+            (Some(f), _) => f.to_radians(),
+            (None, ProjectionKind::Pinhole) => 2.0 * ((fov_x / 2.0).tan() * h / w).atan(),
+            (None, ProjectionKind::Angular) => fov_x * h / w,
+        };
+        let tan_half_x = (fov_x / 2.0).tan();
+        let tan_half_y = (fov_y / 2.0).tan();
+        let mut columns = Vec::with_capacity(width as usize);
+        let mut column_inv_s = Vec::with_capacity(width as usize);
+        for i in 0..width {
+            let (beta, inv_s) = match kind {
+                ProjectionKind::Pinhole => {
+                    let u = tan_half_x * (2.0 * (i as f64 + 0.5) / w - 1.0);
+                    (u.atan(), 1.0 / (1.0 + u * u).sqrt())
+                }
+                ProjectionKind::Angular => (fov_x * ((i as f64 + 0.5) / w - 0.5), 1.0),
+            };
+            let (sin_beta, cos_beta) = beta.sin_cos();
+            columns.push(ColumnSlice { cos_beta, sin_beta });
+            column_inv_s.push(inv_s);
+        }
+        let row_v: Vec<f64> = (0..height)
+            .map(|j| match kind {
+                ProjectionKind::Pinhole => tan_half_y * (1.0 - 2.0 * (j as f64 + 0.5) / h),
+                ProjectionKind::Angular => (fov_y * (0.5 - (j as f64 + 0.5) / h)).tan(),
+            })
+            .collect();
+        let mut slice_dir = Vec::with_capacity(width as usize * height as usize);
+        for inv_s in &column_inv_s {
+            for v in &row_v {
+                let b = v * inv_s;
+                let n = 1.0 / (1.0 + b * b).sqrt();
+                slice_dir.push([n, b * n]);
+            }
+        }
+        Projection {
+            kind,
+            width,
+            height,
+            fov_x,
+            fov_y,
+            columns,
+            column_inv_s,
+            row_v,
+            slice_dir,
+            tan_half_x,
+            tan_half_y,
+        }
+    }
+
+    /// The β-slice of column `i`.
+    #[inline]
+    pub fn column(&self, i: u32) -> ColumnSlice {
+        self.columns[i as usize]
+    }
+
+    /// All columns' slices, left to right.
+    pub fn columns(&self) -> &[ColumnSlice] {
+        &self.columns
+    }
+
+    /// Slope `B_ij` of the ray of pixel (i, j) inside its slice (SPEC section 2).
+    #[inline]
+    pub fn slope(&self, i: u32, j: u32) -> f64 {
+        self.row_v[j as usize] * self.column_inv_s[i as usize]
+    }
+
+    /// Unit direction `(cos γ, sin γ)` of pixel (i, j)'s ray in its slice's
+    /// (forward, up) coordinates; `tan γ = B_ij`.
+    #[inline]
+    pub fn slice_direction(&self, i: u32, j: u32) -> [f64; 2] {
+        self.slice_dir[i as usize * self.height as usize + j as usize]
+    }
+
+    /// The slice directions of column `i`, rows top to bottom.
+    #[inline]
+    pub fn column_slice_directions(&self, i: u32) -> &[[f64; 2]] {
+        let h = self.height as usize;
+        &self.slice_dir[i as usize * h..(i as usize + 1) * h]
+    }
+
+    /// Unit ray direction of pixel (i, j) in camera coordinates, built from
+    /// the slice geometry so that both renderers use the very same ray.
+    #[inline]
+    pub fn ray_direction(&self, i: u32, j: u32) -> DVec3 {
+        let c = self.columns[i as usize];
+        let [cg, sg] = self.slice_direction(i, j);
+        DVec3::new(cg * c.sin_beta, sg, cg * c.cos_beta)
+    }
+
+    /// The un-normalised direction SPEC section 2 gives for pixel (i, j):
+    /// `(u_i, v_j, 1)` for pinhole, `(cosα sinβ, sinα, cosα cosβ)` for angular.
+    pub fn spec_direction(&self, i: u32, j: u32) -> DVec3 {
+        let w = self.width as f64;
+        let h = self.height as f64;
+        match self.kind {
+            ProjectionKind::Pinhole => DVec3::new(
+                self.tan_half_x * (2.0 * (i as f64 + 0.5) / w - 1.0),
+                self.tan_half_y * (1.0 - 2.0 * (j as f64 + 0.5) / h),
+                1.0,
+            ),
+            ProjectionKind::Angular => {
+                let beta = self.fov_x * ((i as f64 + 0.5) / w - 0.5);
+                let alpha = self.fov_y * (0.5 - (j as f64 + 0.5) / h);
+                DVec3::new(
+                    alpha.cos() * beta.sin(),
+                    alpha.sin(),
+                    alpha.cos() * beta.cos(),
+                )
+            }
+        }
+    }
+
+    /// Angular size of one pixel at the image centre, radians (for level of
+    /// detail).
+    pub fn pixel_angle(&self) -> f64 {
+        match self.kind {
+            ProjectionKind::Pinhole => 2.0 * self.tan_half_x / self.width as f64,
+            ProjectionKind::Angular => self.fov_x / self.width as f64,
+        }
+    }
+
+    /// Rows of column `i` whose slope lies in `[b_lo, b_hi]` (either end may
+    /// be infinite), widened by one row each side so that rounding never
+    /// drops a ray: the per-ray test decides the edge rows. Returns an
+    /// inclusive range, or `None` when empty.
+    pub fn rows_for_slopes(&self, i: u32, b_lo: f64, b_hi: f64) -> Option<(u32, u32)> {
+        let h = self.height as f64;
+        // Row coordinate (continuous, row centres at integers) of a slope; rows
+        // go top to bottom, so a larger slope is a smaller row.
+        let row_of = |b: f64| -> f64 {
+            match self.kind {
+                ProjectionKind::Pinhole => {
+                    let v = b / self.column_inv_s[i as usize];
+                    0.5 * h * (1.0 - v / self.tan_half_y) - 0.5
+                }
+                ProjectionKind::Angular => h * (0.5 - b.atan() / self.fov_y) - 0.5,
+            }
+        };
+        let top = if b_hi == f64::INFINITY {
+            0.0
+        } else {
+            (row_of(b_hi).ceil() - 1.0).max(0.0)
+        };
+        let bottom = if b_lo == f64::NEG_INFINITY {
+            h - 1.0
+        } else {
+            (row_of(b_lo).floor() + 1.0).min(h - 1.0)
+        };
+        // NaN compares false, so a NaN bound gives the empty range.
+        if top <= bottom {
+            Some((top as u32, bottom as u32))
+        } else {
+            None
+        }
+    }
+
+    /// Rows of column `i` whose rays can meet the circle of centre (a, b)
+    /// and radius ρ in the column's slice (SPEC section 5 step 4): all rows
+    /// when the eye is inside the circle, else the tangent cone, computed by
+    /// the seed's closed form when the circle lies wholly in front of the eye
+    /// and by angles when it straddles the eye's plane.
+    pub fn rows_for_circle(&self, i: u32, a: f64, b: f64, rho: f64) -> Option<(u32, u32)> {
+        let rho2 = rho * rho;
+        let big_a = a * a + b * b - rho2;
+        if big_a <= 0.0 {
+            // Eye inside (or on) the circle: every ray of the slice meets it.
+            return Some((0, self.height - 1));
+        }
+        if a > rho {
+            // Wholly in front: the seed's tangent slopes (ab ± ρ√A)/(a² − ρ²).
+            let s = rho * big_a.sqrt();
+            let den = a * a - rho2;
+            let b1 = (a * b - s) / den;
+            let b2 = (a * b + s) / den;
+            return self.rows_for_slopes(i, b1, b2);
+        }
+        // Straddles or lies behind the eye's plane: angles, clipped to the
+        // half-plane a > 0 that rays can reach.
+        let centre = b.atan2(a);
+        let half = (rho / (a * a + b * b).sqrt()).asin();
+        let lo = centre - half;
+        let hi = centre + half;
+        let quarter = std::f64::consts::FRAC_PI_2;
+        if hi <= -quarter || lo >= quarter {
+            return None;
+        }
+        let b_lo = if lo <= -quarter {
+            f64::NEG_INFINITY
+        } else {
+            lo.tan()
+        };
+        let b_hi = if hi >= quarter {
+            f64::INFINITY
+        } else {
+            hi.tan()
+        };
+        self.rows_for_slopes(i, b_lo, b_hi)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: DVec3, b: DVec3) -> bool {
+        (a - b).length() < 1e-12
+    }
+
+    #[test]
+    fn attitude_matches_spec_formulas() {
+        let pose = CameraPose::from_attitude(DVec3::ZERO, 30.0, 20.0, 0.0);
+        let (sh, ch) = 30f64.to_radians().sin_cos();
+        let (sp, cp) = 20f64.to_radians().sin_cos();
+        assert!(close(pose.forward, DVec3::new(sh * cp, sp, ch * cp)));
+        assert!(close(pose.right, DVec3::new(ch, 0.0, -sh)));
+        assert!(close(pose.up, DVec3::new(-sh * sp, cp, -ch * sp)));
+        // up = forward × right in this left-handed convention.
+        assert!(close(pose.up, pose.forward.cross(pose.right)));
+    }
+
+    #[test]
+    fn roll_right_wing_down() {
+        let pose = CameraPose::from_attitude(DVec3::ZERO, 0.0, 0.0, 90.0);
+        // Rolled 90° right wing down: the camera's right points to the ground.
+        assert!(close(pose.right, DVec3::new(0.0, -1.0, 0.0)));
+        assert!(close(pose.up, DVec3::new(1.0, 0.0, 0.0)));
+    }
+
+    #[test]
+    fn world_to_camera_is_rigid_and_matches_matrix() {
+        let pose = CameraPose::from_attitude(DVec3::new(3.0, -2.0, 5.0), 47.0, -13.0, 121.0);
+        let m = pose.world_to_camera_matrix();
+        let p = DVec3::new(10.0, 20.0, -7.0);
+        let q = pose.world_to_camera(p);
+        assert!(close(m.transform_point3(p), q));
+        assert!(((p - pose.eye).length() - q.length()).abs() < 1e-9);
+        assert!(close(pose.world_to_camera(pose.eye + pose.forward), DVec3::Z));
+    }
+
+    #[test]
+    fn ray_directions_match_spec() {
+        for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
+            let p = Projection::new(kind, 37, 23, 60.0, None);
+            for i in [0, 5, 18, 36] {
+                for j in [0, 11, 22] {
+                    let spec = p.spec_direction(i, j).normalize();
+                    assert!(close(p.ray_direction(i, j), spec), "{kind:?} {i} {j}");
+                    // The ray lies in its column's slice.
+                    assert!(p.column(i).signed_distance(spec).abs() < 1e-12);
+                    let slope = spec.y / p.column(i).forward_coordinate(spec);
+                    assert!((slope - p.slope(i, j)).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn square_pixels_by_default() {
+        let p = Projection::new(ProjectionKind::Pinhole, 800, 600, 60.0, None);
+        let d0 = p.spec_direction(400, 300) - p.spec_direction(399, 300);
+        let d1 = p.spec_direction(400, 300) - p.spec_direction(400, 299);
+        assert!((d0.x.abs() - d1.y.abs()).abs() < 1e-12);
+    }
+
+    /// The row range never misses a row whose ray meets the circle.
+    #[test]
+    fn circle_rows_are_conservative() {
+        let mut state = 12345u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
+            let p = Projection::new(kind, 16, 64, 70.0, None);
+            for _ in 0..3000 {
+                let a = (rnd() - 0.3) * 40.0;
+                let b = (rnd() - 0.5) * 40.0;
+                let rho = rnd() * 15.0;
+                let i = (rnd() * 16.0) as u32;
+                let range = p.rows_for_circle(i, a, b, rho);
+                for j in 0..64 {
+                    let [cg, sg] = p.slice_direction(i, j);
+                    let proj = a * cg + b * sg;
+                    let perp = a * sg - b * cg;
+                    let hits = perp.abs() < rho && proj + (rho * rho - perp * perp).sqrt() > 0.0;
+                    if hits {
+                        let (lo, hi) = range.expect("hit but empty range");
+                        assert!(lo <= j && j <= hi, "{kind:?} a={a} b={b} rho={rho} j={j}");
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,106 @@
+//! The classic algorithm (the seed's baseline, SPEC section 5 last
+//! paragraph): every pixel's ray is traced on its own through the tree, a
+//! parametric ray–sphere test against each sphere's bound pruning its
+//! subtree on a miss; the rendered spheres met are sorted and composited
+//! exactly as the fast algorithm does.
+//!
+//! It gets the same care as the fast one (shared hit record and compositor,
+//! per-thread scratch reused across pixels, rows in parallel) so that the
+//! speed ratio measures the algorithms.
+
+use crate::composite::{chord, composite_sorted, hit_order, make_hit, FrameBuffer, Hit};
+use crate::model::Sphere;
+use crate::scene::{FrameSetup, RenderStats};
+use rayon::prelude::*;
+
+/// Per-thread scratch of the classic tracer.
+#[derive(Default)]
+struct Scratch {
+    stack: Vec<(usize, Sphere)>,
+    hits: Vec<Hit>,
+}
+
+/// Renders one frame with the classic per-ray tracer on the current rayon
+/// pool. Rows are the parallel unit.
+pub fn render(frame: &FrameSetup) -> (FrameBuffer, RenderStats) {
+    let proj = &frame.scene.projection;
+    let (w, h) = (proj.width, proj.height);
+    let mut fb = FrameBuffer::new(w, h);
+    let row_stats: Vec<RenderStats> = fb
+        .rgba
+        .par_chunks_mut(w as usize)
+        .zip(fb.depth.par_chunks_mut(w as usize))
+        .enumerate()
+        .map_init(Scratch::default, |scratch, (j, (rgba_row, depth_row))| {
+            let mut stats = RenderStats::default();
+            for i in 0..w {
+                let (px, z) = trace_pixel(frame, i, j as u32, scratch, &mut stats);
+                rgba_row[i as usize] = px;
+                depth_row[i as usize] = z;
+            }
+            stats
+        })
+        .collect();
+    let mut stats = RenderStats::default();
+    for s in row_stats {
+        stats += s;
+    }
+    (fb, stats)
+}
+
+/// Traces the ray of pixel (i, j).
+fn trace_pixel(
+    frame: &FrameSetup,
+    i: u32,
+    j: u32,
+    scratch: &mut Scratch,
+    stats: &mut RenderStats,
+) -> ([f32; 4], f32) {
+    let dir = frame.scene.projection.ray_direction(i, j);
+    let dir_sun = dir.dot(frame.sun_camera);
+    scratch.hits.clear();
+    for (ci, cloud) in frame.clouds.iter().enumerate() {
+        scratch.stack.push((ci, cloud.root));
+    }
+    while let Some((ci, s)) = scratch.stack.pop() {
+        stats.spheres_tested += 1;
+        let c = s.center;
+        // Distance along the ray to the point nearest the centre.
+        let p = c.dot(dir);
+        // Squared centre-to-ray distance from the perpendicular itself
+        // (no cancellation of |c|² − p²).
+        let h2 = (c - dir * p).length_squared();
+        let bound = s.bound();
+        // The ray misses the bound, or the bound is wholly behind the eye:
+        // prune the whole subtree.
+        if h2 >= bound * bound || p + bound <= 0.0 {
+            continue;
+        }
+        if frame.is_leaf(ci, &s) {
+            let r2 = s.radius * s.radius;
+            let q = c.length_squared() - r2;
+            if let Some((entry, exit)) = chord(p, h2, q, r2) {
+                stats.hits_computed += 1;
+                let cos_sun = (entry * dir_sun - c.dot(frame.sun_camera)) / s.radius;
+                let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
+                scratch.hits.push(make_hit(
+                    entry,
+                    exit,
+                    h2,
+                    s.radius,
+                    sigma,
+                    cos_sun,
+                    hit_order(ci, s.index),
+                ));
+            }
+        } else {
+            for child in frame.children(ci, &s) {
+                scratch.stack.push((ci, child));
+            }
+        }
+    }
+    let min_t = frame.scene.options.min_transmittance;
+    let (acc, used) = composite_sorted(&mut scratch.hits, &frame.scene.shading, min_t);
+    stats.hits_composited += used;
+    acc.resolve()
+}

@@ -1,0 +1,260 @@
+//! Ray–sphere chords, the per-pixel hit record and front-to-back
+//! compositing (SPEC section 4), shared by both renderers so that they differ
+//! only in how they find the hits.
+
+/// One sphere met by one ray: what compositing needs and nothing more (the
+/// colour is built from `cos_sun` when the hit is composited).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Entry distance `max(l1, 0)` along the unit ray, metres.
+    pub entry: f64,
+    /// Total order among hits of equal entry (the eye inside several
+    /// spheres): cloud and sphere index. Both renderers sort by
+    /// (entry, order).
+    pub order: u64,
+    /// Modified transmittance `T' = T·f + 1 − f` (SPEC section 4 step 4).
+    pub transmittance: f64,
+    /// Cosine between the entry-point normal and the sun.
+    pub cos_sun: f64,
+}
+
+impl Hit {
+    /// Sort key: entry distance, then the tie-break order.
+    #[inline]
+    pub fn before(&self, other: &Hit) -> bool {
+        self.entry < other.entry || (self.entry == other.entry && self.order < other.order)
+    }
+}
+
+/// The `order` of sphere `index` of cloud `cloud`.
+#[inline]
+pub fn hit_order(cloud: usize, index: u64) -> u64 {
+    ((cloud as u64) << 40) | index
+}
+
+/// Entry and exit of a unit ray through a sphere (seed eq. 5 in its stable
+/// form, SPEC section 5 step 5), from:
+/// `p` the distance along the ray to the point nearest the centre,
+/// `h2` the squared centre-to-ray distance, `q = |c|² − r²`, `r2 = r²`.
+/// Returns `(entry = max(l1, 0), l2)` or `None` when the ray misses or the
+/// sphere is wholly behind the eye.
+#[inline]
+pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
+    // Half-chord²; tangent and missing rays carry no medium.
+    let disc = r2 - h2;
+    if disc <= 0.0 {
+        return None;
+    }
+    let sq = disc.sqrt();
+    // l1·l2 = q: take the root without cancellation, derive the other.
+    let (l1, l2) = if p > 0.0 {
+        let l2 = p + sq;
+        (q / l2, l2)
+    } else {
+        let l1 = p - sq;
+        (l1, q / l1)
+    };
+    // Behind the eye: nothing of the sphere is in front.
+    if l2 <= 0.0 {
+        return None;
+    }
+    Some((l1.max(0.0), l2))
+}
+
+/// The hit of a ray on a sphere of radius `r` whose centre is at squared
+/// distance `h2` from the ray (SPEC section 4 steps 1–4), given the chord
+/// from [`chord`], the extinction `sigma` and the sun cosine at the entry.
+#[inline]
+pub fn make_hit(entry: f64, exit: f64, h2: f64, r: f64, sigma: f64, cos_sun: f64, order: u64) -> Hit {
+    let base = (-sigma * (exit - entry)).exp();
+    // Modifier f = 1 − h/r fades the sphere towards its rim.
+    let f = 1.0 - h2.sqrt() / r;
+    Hit {
+        entry,
+        order,
+        transmittance: base * f + 1.0 - f,
+        cos_sun,
+    }
+}
+
+/// A pixel being composited front to back (SPEC section 4 steps 6–8).
+#[derive(Clone, Copy, Debug)]
+pub struct PixelAccumulator {
+    /// Premultiplied colour gathered so far.
+    pub rgb: [f64; 3],
+    /// `Π T'_k` of the hits composited so far.
+    pub transmittance: f64,
+    /// Entry of the first hit composited (infinity if none).
+    pub depth: f64,
+    /// The early exit fired: the pixel is final and opaque.
+    pub opaque: bool,
+}
+
+impl Default for PixelAccumulator {
+    fn default() -> Self {
+        PixelAccumulator {
+            rgb: [0.0; 3],
+            transmittance: 1.0,
+            depth: f64::INFINITY,
+            opaque: false,
+        }
+    }
+}
+
+impl PixelAccumulator {
+    /// Adds the next hit in (entry, order) order:
+    /// `C += c_i (1 − T_i') Π_{k<i} T_k'`. Fires the early exit once
+    /// `Π ≤ min_transmittance` (> 0), making the pixel opaque with its colour
+    /// scaled by `1 / (1 − Π)`. Returns true when the pixel became opaque.
+    #[inline]
+    pub fn add(&mut self, hit: &Hit, shading: &crate::scene::Shading, min_transmittance: f64) -> bool {
+        if self.depth == f64::INFINITY {
+            self.depth = hit.entry;
+        }
+        let c = shading.color(hit.cos_sun);
+        let w = (1.0 - hit.transmittance) * self.transmittance;
+        self.rgb[0] += c[0] * w;
+        self.rgb[1] += c[1] * w;
+        self.rgb[2] += c[2] * w;
+        self.transmittance *= hit.transmittance;
+        if self.transmittance <= min_transmittance {
+            let k = 1.0 / (1.0 - self.transmittance);
+            self.rgb = [self.rgb[0] * k, self.rgb[1] * k, self.rgb[2] * k];
+            self.opaque = true;
+        }
+        self.opaque
+    }
+
+    /// The final pixel: premultiplied RGBA and depth (SPEC section 4 step 8).
+    #[inline]
+    pub fn resolve(&self) -> ([f32; 4], f32) {
+        let a = if self.opaque {
+            1.0
+        } else {
+            1.0 - self.transmittance
+        };
+        (
+            [
+                self.rgb[0] as f32,
+                self.rgb[1] as f32,
+                self.rgb[2] as f32,
+                a as f32,
+            ],
+            self.depth as f32,
+        )
+    }
+}
+
+/// Composites a list of hits (any order) into one pixel: sort by (entry,
+/// order), then add front to back until the early exit. Returns the pixel and
+/// how many hits were composited.
+pub fn composite_sorted(
+    hits: &mut [Hit],
+    shading: &crate::scene::Shading,
+    min_transmittance: f64,
+) -> (PixelAccumulator, u64) {
+    hits.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+    let mut acc = PixelAccumulator::default();
+    let mut used = 0;
+    for h in hits.iter() {
+        used += 1;
+        if acc.add(h, shading, min_transmittance) {
+            break;
+        }
+    }
+    (acc, used)
+}
+
+/// A rendered frame: premultiplied scene-linear RGBA and depth, row-major
+/// (row 0 at the top), the one output type of both renderers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameBuffer {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Premultiplied RGBA per pixel, `j * width + i`.
+    pub rgba: Vec<[f32; 4]>,
+    /// Distance along the ray to the first sphere met (infinity where none).
+    pub depth: Vec<f32>,
+}
+
+impl FrameBuffer {
+    /// A transparent frame with infinite depth.
+    pub fn new(width: u32, height: u32) -> Self {
+        let n = width as usize * height as usize;
+        FrameBuffer {
+            width,
+            height,
+            rgba: vec![[0.0; 4]; n],
+            depth: vec![f32::INFINITY; n],
+        }
+    }
+
+    /// Index of pixel (i, j).
+    #[inline]
+    pub fn index(&self, i: u32, j: u32) -> usize {
+        j as usize * self.width as usize + i as usize
+    }
+
+    /// The frame composited over a uniform sky, still scene-linear RGB.
+    pub fn over_sky(&self, sky: [f64; 3]) -> Vec<[f32; 3]> {
+        self.rgba
+            .iter()
+            .map(|p| {
+                let t = 1.0 - p[3];
+                [
+                    p[0] + t * sky[0] as f32,
+                    p[1] + t * sky[1] as f32,
+                    p[2] + t * sky[2] as f32,
+                ]
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::Shading;
+
+    #[test]
+    fn chord_of_centred_ray() {
+        // Ray through the centre of a sphere of radius 10 at distance 50.
+        let (entry, exit) = chord(50.0, 0.0, 2500.0 - 100.0, 100.0).unwrap();
+        assert!((entry - 40.0).abs() < 1e-12 && (exit - 60.0).abs() < 1e-12);
+        // Eye inside: entry clamps to 0.
+        let (entry, exit) = chord(3.0, 0.0, 9.0 - 100.0, 100.0).unwrap();
+        assert_eq!(entry, 0.0);
+        assert!((exit - 13.0).abs() < 1e-12);
+        // Wholly behind.
+        assert!(chord(-50.0, 0.0, 2400.0, 100.0).is_none());
+        // Miss.
+        assert!(chord(50.0, 101.0, 2400.0, 100.0).is_none());
+    }
+
+    #[test]
+    fn compositing_order_and_early_exit() {
+        let s = Shading::default();
+        let h = |entry, t| Hit {
+            entry,
+            order: 0,
+            transmittance: t,
+            cos_sun: 1.0,
+        };
+        // Exact sum: alpha = 1 − Π T'.
+        let (acc, n) = composite_sorted(&mut [h(5.0, 0.5), h(1.0, 0.8)], &s, 0.0);
+        assert_eq!(n, 2);
+        assert!((acc.resolve().0[3] - 0.6).abs() < 1e-7);
+        assert_eq!(acc.depth, 1.0);
+        // Colour: c(1 − 0.8) + c(1 − 0.5)·0.8 = 0.6 c.
+        let c = s.color(1.0);
+        assert!((acc.rgb[0] - 0.6 * c[0]).abs() < 1e-12);
+        // Early exit at 0.5: stops after the second hit and renormalises.
+        let (acc, n) = composite_sorted(&mut [h(5.0, 0.5), h(1.0, 0.8), h(9.0, 0.1)], &s, 0.5);
+        assert_eq!(n, 2);
+        assert!(acc.opaque);
+        assert_eq!(acc.resolve().0[3], 1.0);
+        assert!((acc.rgb[0] - c[0]).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,19 @@
+//! cloudslice: fast backward ray tracing of clouds built from a hierarchy of
+//! spheres, by β/α-slice ray classification (Ostroushko & Belous), streamed
+//! as frame sequences. `SPEC.md` sections are cited throughout.
+//!
+//! The modules follow the pipeline: [`model`] (the cloud), [`camera`]
+//! (frames of reference and projection), [`scene`] (what a frame renders),
+//! [`fast`] and [`classic`] (the two algorithms: classification and
+//! intersection), [`composite`] (hits and compositing), [`render`] (one
+//! interface over both).
+#![warn(missing_docs)]
+
+pub mod camera;
+pub mod classic;
+pub mod composite;
+pub mod fast;
+pub mod model;
+pub mod render;
+pub mod scene;
+pub mod config;

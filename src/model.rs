@@ -1,0 +1,370 @@
+//! The cloud model (SPEC section 3): an implicit 5-ary tree of spheres,
+//! every sphere generated from its parent alone, in O(1), from a hash of
+//! (seed, sphere index), so no tree is ever stored.
+//!
+//! Sphere 0 is the base sphere; sphere n has children `5n + j`, j = 1..5
+//! (seed step 3, `n^{k+1}_j = m n^k + j`). A child has radius
+//! `child_scale · r` and sits at an offset of length at most
+//! `(1 − child_scale) · r` from its parent's centre, so it lies inside its
+//! parent and every sphere bounds its whole subtree.
+
+use glam::DVec3;
+
+/// Children per sphere (the seed's `m`).
+pub const BRANCHING: u64 = 5;
+
+/// Deepest level the model accepts (5^12 ≈ 244 million spheres).
+pub const MAX_LEVEL: u32 = 12;
+
+/// Elevation of the four horizon directions of a child set, degrees (SPEC 3).
+const HORIZON_ELEVATION_DEG: f64 = -10.0;
+
+/// One cloud's parameters (SPEC section 3), all in world metres and seconds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CloudSpec {
+    /// Base sphere centre at time 0, world.
+    pub center: DVec3,
+    /// Base sphere radius, metres.
+    pub radius: f64,
+    /// Rendered level K (5^K spheres).
+    pub levels: u32,
+    /// Child radius over parent radius.
+    pub child_scale: f64,
+    /// Largest random turn of a child direction, degrees.
+    pub jitter_deg: f64,
+    /// Fraction by which downward direction components are shortened.
+    pub flatten: f64,
+    /// Seed of the hash that drives every random choice.
+    pub seed: u64,
+    /// Meteorological visibility `S_m`, metres.
+    pub visibility: f64,
+    /// Drift of the whole cloud, m/s.
+    pub wind: DVec3,
+    /// Turn rate of node offsets about the vertical, rad/s at level 1.
+    pub evolution: f64,
+}
+
+impl CloudSpec {
+    /// Extinction coefficient `σ = −ln 0.02 / S_m` (seed eq. 6 and
+    /// `S_m = ln 0.02 / ln t`), per metre.
+    pub fn sigma(&self) -> f64 {
+        -(0.02f64.ln()) / self.visibility
+    }
+
+    /// Extinction for a sphere of level `k` standing for its whole subtree
+    /// (level of detail, SPEC section 3): `σ·(5·s³)^(K−k)`.
+    pub fn sigma_at_level(&self, k: u32) -> f64 {
+        let fill = BRANCHING as f64 * self.child_scale.powi(3);
+        self.sigma() * fill.powi(self.levels.saturating_sub(k) as i32)
+    }
+
+    /// Radius of every sphere of level `k`.
+    pub fn radius_at_level(&self, k: u32) -> f64 {
+        self.radius * self.child_scale.powi(k as i32)
+    }
+
+    /// Number of spheres at the rendered level, 5^K.
+    pub fn sphere_count(&self) -> u64 {
+        BRANCHING.pow(self.levels)
+    }
+}
+
+/// A sphere of the tree in some frame of reference (world or camera).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sphere {
+    /// Index in the implicit tree (0 = base sphere).
+    pub index: u64,
+    /// Level, 0 = base sphere.
+    pub level: u32,
+    /// Centre.
+    pub center: DVec3,
+    /// Radius.
+    pub radius: f64,
+}
+
+impl Sphere {
+    /// Radius of a sphere enclosing this sphere's whole subtree. The model
+    /// keeps children inside their parent (offset ≤ (1 − s)·r), so it is the
+    /// sphere's own radius; the renderers prune by this, never by `radius`.
+    #[inline]
+    pub fn bound(&self) -> f64 {
+        self.radius
+    }
+}
+
+/// The per-node random numbers, from a hash of (seed, index, purpose).
+#[inline]
+fn hash(seed: u64, index: u64, salt: u64) -> u64 {
+    // splitmix64 finaliser over a mix of the three inputs.
+    let mut z = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(index.wrapping_mul(0xD1B5_4A32_D192_ED03))
+        .wrapping_add(salt.wrapping_mul(0x8CB9_2BA7_2F3D_8DD7));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Uniform in [0, 1) from 21 bits of `h` starting at bit `shift`.
+#[inline]
+fn unit(h: u64, shift: u32) -> f64 {
+    ((h >> shift) & 0x1F_FFFF) as f64 * (1.0 / (1u64 << 21) as f64)
+}
+
+/// Precomputed per-cloud constants for generating children quickly.
+#[derive(Clone, Debug)]
+pub struct CloudGenerator {
+    /// The parameters this generator was built from.
+    pub spec: CloudSpec,
+    tan_jitter: f64,
+    horizon_cos: f64,
+    horizon_sin: f64,
+    down_scale: f64,
+    offset_scale: f64,
+}
+
+impl CloudGenerator {
+    /// Prepares the constants of `spec`.
+    pub fn new(spec: CloudSpec) -> Self {
+        let (hs, hc) = HORIZON_ELEVATION_DEG.to_radians().sin_cos();
+        CloudGenerator {
+            tan_jitter: spec.jitter_deg.to_radians().tan(),
+            horizon_cos: hc,
+            horizon_sin: hs,
+            down_scale: 1.0 - spec.flatten,
+            offset_scale: 1.0 - spec.child_scale,
+            spec,
+        }
+    }
+
+    /// The base sphere at time `t` (it drifts with the wind), world.
+    pub fn root(&self, t: f64) -> Sphere {
+        Sphere {
+            index: 0,
+            level: 0,
+            center: self.spec.center + self.spec.wind * t,
+            radius: self.spec.radius,
+        }
+    }
+
+    /// World offsets from a parent's centre to its five children at time
+    /// `t`, for a parent of index `parent` and radius `r` (SPEC section 3).
+    ///
+    /// One direction points up and four lie around the horizon 90° apart at
+    /// −10° elevation, the set spun by a random angle about the vertical;
+    /// each is turned by a random angle of up to `jitter` (its tip moved by a
+    /// random vector of the disc of radius tan(jitter) perpendicular to it),
+    /// its downward component shortened by `1 − flatten`, and scaled to
+    /// `(1 − s)·r·ρ` with ρ in [0.7, 1]. With `evolution` ≠ 0 each offset then
+    /// turns about the vertical at `evolution · f · s^−(k−1)` rad/s, f in
+    /// [−1, 1]: finer levels turn faster, in proportion to their smaller
+    /// offsets, so every level moves at about the same speed in metres.
+    pub fn child_offsets(&self, parent: u64, parent_level: u32, r: f64, t: f64) -> [DVec3; 5] {
+        let set_hash = hash(self.spec.seed, parent, 0x5E7);
+        let spin = unit(set_hash, 0) * std::f64::consts::TAU;
+        let (ss, sc) = spin.sin_cos();
+        let base_len = self.offset_scale * r;
+        let level_rate = if self.spec.evolution != 0.0 && t != 0.0 {
+            self.spec.evolution * t * self.spec.child_scale.powi(-(parent_level as i32))
+        } else {
+            0.0
+        };
+        let mut out = [DVec3::ZERO; 5];
+        for (j, slot) in out.iter_mut().enumerate() {
+            let child = parent * BRANCHING + 1 + j as u64;
+            let h = hash(self.spec.seed, child, 0xC41D);
+            // Base direction and two unit vectors perpendicular to it.
+            let (dir, e1, e2) = if j == 0 {
+                (
+                    DVec3::Y,
+                    DVec3::new(sc, 0.0, -ss),
+                    DVec3::new(ss, 0.0, sc),
+                )
+            } else {
+                // Azimuth spin + (j−1)·90°: rotate (sin, cos) by quarter turns.
+                let (sa, ca) = match j {
+                    1 => (ss, sc),
+                    2 => (sc, -ss),
+                    3 => (-ss, -sc),
+                    _ => (-sc, ss),
+                };
+                let d = DVec3::new(
+                    self.horizon_cos * sa,
+                    self.horizon_sin,
+                    self.horizon_cos * ca,
+                );
+                let tangent = DVec3::new(ca, 0.0, -sa);
+                (d, tangent, d.cross(tangent))
+            };
+            // A random point of the unit disc (points of the square outside it
+            // are pulled onto its rim), scaled to tan(jitter).
+            let p = 2.0 * unit(h, 0) - 1.0;
+            let q = 2.0 * unit(h, 21) - 1.0;
+            let m2 = p * p + q * q;
+            let k = if m2 > 1.0 {
+                self.tan_jitter / m2.sqrt()
+            } else {
+                self.tan_jitter
+            };
+            let mut d = (dir + (e1 * p + e2 * q) * k).normalize();
+            if d.y < 0.0 {
+                d.y *= self.down_scale;
+            }
+            let rho = 0.7 + 0.3 * unit(h, 42);
+            let mut off = d * (base_len * rho);
+            if level_rate != 0.0 {
+                let f = 2.0 * unit(hash(self.spec.seed, child, 0xE70), 0) - 1.0;
+                let (s, c) = (level_rate * f).sin_cos();
+                off = DVec3::new(off.x * c + off.z * s, off.y, off.z * c - off.x * s);
+            }
+            *slot = off;
+        }
+        out
+    }
+
+    /// The five children of `parent` at time `t`, in the same frame as the
+    /// parent, given `rotate` mapping world offsets into that frame (the
+    /// identity for world space, `M`'s rotation for camera space).
+    #[inline]
+    pub fn children_with(
+        &self,
+        parent: &Sphere,
+        t: f64,
+        rotate: impl Fn(DVec3) -> DVec3,
+    ) -> [Sphere; 5] {
+        let offs = self.child_offsets(parent.index, parent.level, parent.radius, t);
+        let r = parent.radius * self.spec.child_scale;
+        let mut out = [*parent; 5];
+        for (j, (slot, off)) in out.iter_mut().zip(offs).enumerate() {
+            *slot = Sphere {
+                index: parent.index * BRANCHING + 1 + j as u64,
+                level: parent.level + 1,
+                center: parent.center + rotate(off),
+                radius: r,
+            };
+        }
+        out
+    }
+
+    /// Calls `visit` for every sphere of level `level` (≤ K) at time `t`, in
+    /// index order, in world space. Storage is one path of the tree.
+    pub fn for_each_at_level(&self, level: u32, t: f64, mut visit: impl FnMut(&Sphere)) {
+        fn walk(
+            g: &CloudGenerator,
+            s: &Sphere,
+            level: u32,
+            t: f64,
+            visit: &mut dyn FnMut(&Sphere),
+        ) {
+            if s.level == level {
+                visit(s);
+                return;
+            }
+            for c in g.children_with(s, t, |v| v) {
+                walk(g, &c, level, t, visit);
+            }
+        }
+        walk(self, &self.root(t), level, t, &mut visit);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn spec() -> CloudSpec {
+        CloudSpec {
+            center: DVec3::ZERO,
+            radius: 1000.0,
+            levels: 4,
+            child_scale: 0.58,
+            jitter_deg: 30.0,
+            flatten: 0.5,
+            seed: 1,
+            visibility: 100.0,
+            wind: DVec3::ZERO,
+            evolution: 0.0,
+        }
+    }
+
+    #[test]
+    fn children_stay_inside_parent() {
+        for evolution in [0.0, 0.3] {
+            let g = CloudGenerator::new(CloudSpec {
+                evolution,
+                ..spec()
+            });
+            let mut count = 0;
+            // Every sphere lies inside its parent, hence inside every ancestor.
+            fn check(g: &CloudGenerator, s: &Sphere, count: &mut u64) {
+                if s.level == 4 {
+                    *count += 1;
+                    return;
+                }
+                for c in g.children_with(s, 7.5, |v| v) {
+                    let gap = (c.center - s.center).length() + c.radius;
+                    assert!(gap <= s.radius * (1.0 + 1e-12), "{gap} > {}", s.radius);
+                    assert_eq!(c.index, s.index * 5 + 1 + (c.index - 1) % 5);
+                    check(g, &c, count);
+                }
+            }
+            check(&g, &g.root(7.5), &mut count);
+            assert_eq!(count, 625);
+        }
+    }
+
+    #[test]
+    fn deterministic_and_seed_dependent() {
+        let a = CloudGenerator::new(spec()).child_offsets(17, 2, 10.0, 0.0);
+        let b = CloudGenerator::new(spec()).child_offsets(17, 2, 10.0, 0.0);
+        let c = CloudGenerator::new(CloudSpec { seed: 2, ..spec() }).child_offsets(17, 2, 10.0, 0.0);
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn directions_respect_jitter_and_flatten() {
+        let g = CloudGenerator::new(CloudSpec {
+            flatten: 0.0,
+            ..spec()
+        });
+        for parent in 0..500u64 {
+            let offs = g.child_offsets(parent, 1, 100.0, 0.0);
+            // The up child stays within the jitter cone about the vertical.
+            let up = offs[0].normalize();
+            assert!(up.y >= 30f64.to_radians().cos() - 1e-9);
+            for o in offs {
+                let len = o.length();
+                assert!((0.7 * 42.0 - 1e-9..=42.0 + 1e-9).contains(&len), "{len}");
+            }
+        }
+    }
+
+    #[test]
+    fn level_of_detail_density() {
+        let s = CloudSpec {
+            levels: 8,
+            ..spec()
+        };
+        assert_eq!(s.sigma_at_level(8), s.sigma());
+        let fill = 5.0 * 0.58f64.powi(3);
+        assert!((s.sigma_at_level(6) - s.sigma() * fill * fill).abs() < 1e-15);
+        assert!((s.sigma() - 3.912023005428146 / 100.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn wind_moves_the_whole_cloud() {
+        let g = CloudGenerator::new(CloudSpec {
+            wind: DVec3::new(5.0, 0.0, -2.0),
+            ..spec()
+        });
+        let mut at0 = Vec::new();
+        g.for_each_at_level(2, 0.0, |s| at0.push(s.center));
+        let mut at10 = Vec::new();
+        g.for_each_at_level(2, 10.0, |s| at10.push(s.center));
+        assert_eq!(at0.len(), 25);
+        for (a, b) in at0.iter().zip(&at10) {
+            assert!((*b - *a - DVec3::new(50.0, 0.0, -20.0)).length() < 1e-9);
+        }
+    }
+}

@@ -1,0 +1,69 @@
+//! The renderers behind one interface: a frame setup in, a [`FrameBuffer`]
+//! and work counters out, on a thread pool of a chosen size.
+
+use crate::composite::FrameBuffer;
+use crate::fast::FastOptions;
+use crate::scene::{Algorithm, FrameSetup, RenderStats};
+use std::sync::Arc;
+
+/// Error building a renderer.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// The thread pool could not be created.
+    #[error("cannot start {threads} render threads")]
+    ThreadPool {
+        /// Threads asked for.
+        threads: usize,
+        /// Why not.
+        #[source]
+        source: rayon::ThreadPoolBuildError,
+    },
+}
+
+/// A renderer of one algorithm on its own rayon pool. Cheap to clone.
+#[derive(Clone)]
+pub struct Renderer {
+    algorithm: Algorithm,
+    fast: FastOptions,
+    pool: Arc<rayon::ThreadPool>,
+}
+
+impl Renderer {
+    /// A renderer on `threads` threads (0 = one per core).
+    pub fn new(algorithm: Algorithm, threads: usize) -> Result<Self, RenderError> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("cloudslice-render-{i}"))
+            .build()
+            .map_err(|source| RenderError::ThreadPool { threads, source })?;
+        Ok(Renderer {
+            algorithm,
+            fast: FastOptions::default(),
+            pool: Arc::new(pool),
+        })
+    }
+
+    /// The same renderer with other fast-algorithm tuning (image unchanged).
+    pub fn with_fast_options(mut self, fast: FastOptions) -> Self {
+        self.fast = fast;
+        self
+    }
+
+    /// The algorithm.
+    pub fn algorithm(&self) -> Algorithm {
+        self.algorithm
+    }
+
+    /// Threads in the pool.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    /// Renders one frame.
+    pub fn render(&self, frame: &FrameSetup) -> (FrameBuffer, RenderStats) {
+        self.pool.install(|| match self.algorithm {
+            Algorithm::Fast => crate::fast::render(frame, self.fast),
+            Algorithm::Classic => crate::classic::render(frame),
+        })
+    }
+}

@@ -1,0 +1,227 @@
+//! What one frame renders: the clouds, the camera, the medium and the light,
+//! and the per-frame setup both renderers share (SPEC sections 1–4).
+
+use crate::camera::{CameraPose, Projection};
+use crate::model::{CloudGenerator, CloudSpec, Sphere};
+use glam::DVec3;
+
+/// Light and colour (SPEC section 4 step 5). Colours are scene-linear
+/// Rec.709.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Shading {
+    /// Unit vector towards the sun, world.
+    pub sun_direction: DVec3,
+    /// Sun radiance reaching the cloud.
+    pub sun_color: [f64; 3],
+    /// Ambient sky light on the cloud.
+    pub ambient_color: [f64; 3],
+    /// Cloud albedo per channel.
+    pub albedo: [f64; 3],
+    /// Sky behind the cloud, for previews and video (EXR keeps alpha).
+    pub sky_color: [f64; 3],
+}
+
+impl Default for Shading {
+    fn default() -> Self {
+        Shading {
+            sun_direction: DVec3::new(-0.45, 0.75, -0.5).normalize(),
+            sun_color: [1.0, 0.96, 0.88],
+            ambient_color: [0.42, 0.47, 0.56],
+            albedo: [0.9, 0.9, 0.9],
+            sky_color: [0.22, 0.40, 0.72],
+        }
+    }
+}
+
+impl Shading {
+    /// Colour `c_i` of a sphere whose entry-point normal makes cosine
+    /// `cos_sun` with the sun: albedo × (sun × max(cos, 0) + ambient).
+    #[inline]
+    pub fn color(&self, cos_sun: f64) -> [f64; 3] {
+        let l = cos_sun.max(0.0);
+        [
+            self.albedo[0] * (self.sun_color[0] * l + self.ambient_color[0]),
+            self.albedo[1] * (self.sun_color[1] * l + self.ambient_color[1]),
+            self.albedo[2] * (self.sun_color[2] * l + self.ambient_color[2]),
+        ]
+    }
+}
+
+/// Which of SPEC section 5's algorithms renders.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// β/α ray classification (SPEC section 5, steps 1–6).
+    Fast,
+    /// Per-ray hierarchical tracing (the seed's baseline).
+    Classic,
+}
+
+impl Algorithm {
+    /// The config / CLI spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Fast => "fast",
+            Algorithm::Classic => "classic",
+        }
+    }
+}
+
+/// Render options shared by both algorithms.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderOptions {
+    /// Early exit threshold of SPEC section 4 step 7 (0 = exact sum).
+    pub min_transmittance: f64,
+    /// Level of detail: stop descending where a sphere's angular radius is
+    /// below this fraction of a pixel's angular size. `None` = exact.
+    pub lod_pixel_fraction: Option<f64>,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            min_transmittance: 0.2,
+            lod_pixel_fraction: None,
+        }
+    }
+}
+
+/// A whole scene: everything needed to render any frame of it but the time
+/// and the camera pose, which vary per frame.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// Image geometry.
+    pub projection: Projection,
+    /// The clouds, each its own tree and seed (SPEC section 3).
+    pub clouds: Vec<CloudGenerator>,
+    /// Light and colours.
+    pub shading: Shading,
+    /// Early exit and level of detail.
+    pub options: RenderOptions,
+}
+
+impl Scene {
+    /// Builds a scene from its parts.
+    pub fn new(
+        projection: Projection,
+        clouds: Vec<CloudSpec>,
+        shading: Shading,
+        options: RenderOptions,
+    ) -> Self {
+        Scene {
+            projection,
+            clouds: clouds.into_iter().map(CloudGenerator::new).collect(),
+            shading,
+            options,
+        }
+    }
+
+    /// Prepares one frame at time `t` seen from `pose`.
+    pub fn frame(&self, pose: CameraPose, t: f64) -> FrameSetup<'_> {
+        let lod_limit = self
+            .options
+            .lod_pixel_fraction
+            .map(|f| f * self.projection.pixel_angle());
+        let clouds = self
+            .clouds
+            .iter()
+            .map(|g| {
+                let root = g.root(t);
+                FrameCloud {
+                    generator: g,
+                    root: Sphere {
+                        center: pose.world_to_camera(root.center),
+                        ..root
+                    },
+                    sigma_by_level: (0..=g.spec.levels)
+                        .map(|k| g.spec.sigma_at_level(k))
+                        .collect(),
+                }
+            })
+            .collect();
+        FrameSetup {
+            scene: self,
+            pose,
+            time: t,
+            clouds,
+            sun_camera: pose.rotate_to_camera(self.shading.sun_direction),
+            lod_limit,
+        }
+    }
+}
+
+/// One cloud prepared for one frame.
+#[derive(Clone, Debug)]
+pub struct FrameCloud<'a> {
+    /// The cloud's generator.
+    pub generator: &'a CloudGenerator,
+    /// Its base sphere in camera space.
+    pub root: Sphere,
+    /// Extinction per level (level of detail), per metre.
+    pub sigma_by_level: Vec<f64>,
+}
+
+/// Everything constant over one frame, in camera space (seed step 1).
+#[derive(Clone, Debug)]
+pub struct FrameSetup<'a> {
+    /// The scene.
+    pub scene: &'a Scene,
+    /// The camera of this frame (`M`).
+    pub pose: CameraPose,
+    /// Time, seconds.
+    pub time: f64,
+    /// The clouds, roots in camera space.
+    pub clouds: Vec<FrameCloud<'a>>,
+    /// Unit vector to the sun, camera space.
+    pub sun_camera: DVec3,
+    /// Angular-radius limit of level of detail, radians.
+    lod_limit: Option<f64>,
+}
+
+impl FrameSetup<'_> {
+    /// The five children of a camera-space sphere of cloud `cloud`.
+    #[inline]
+    pub fn children(&self, cloud: usize, s: &Sphere) -> [Sphere; 5] {
+        let pose = &self.pose;
+        self.clouds[cloud]
+            .generator
+            .children_with(s, self.time, |v| pose.rotate_to_camera(v))
+    }
+
+    /// Whether a camera-space sphere is rendered as it is rather than through
+    /// its children: it is at the cloud's level K, or level of detail stops
+    /// there because its angular radius (`r/|c|`, exact to within 1% below
+    /// 0.1 rad) is under the limit. The same rule in both renderers.
+    #[inline]
+    pub fn is_leaf(&self, cloud: usize, s: &Sphere) -> bool {
+        if s.level >= self.clouds[cloud].generator.spec.levels {
+            return true;
+        }
+        match self.lod_limit {
+            Some(limit) => s.radius < limit * s.center.length(),
+            None => false,
+        }
+    }
+}
+
+/// Per-frame work counters (for the bench and the timing report).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RenderStats {
+    /// Sphere tests: β-slice tests (fast) or ray–bound tests (classic).
+    pub spheres_tested: u64,
+    /// Ray–sphere chords computed that met a rendered sphere.
+    pub hits_computed: u64,
+    /// Hits that reached the compositing (before the early exit).
+    pub hits_composited: u64,
+    /// Subtrees skipped because every pixel they cover was already opaque.
+    pub subtrees_culled: u64,
+}
+
+impl std::ops::AddAssign for RenderStats {
+    fn add_assign(&mut self, o: Self) {
+        self.spheres_tested += o.spheres_tested;
+        self.hits_computed += o.hits_computed;
+        self.hits_composited += o.hits_composited;
+        self.subtrees_culled += o.subtrees_culled;
+    }
+}
