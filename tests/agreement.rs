@@ -76,3 +76,143 @@ fn table1_levels_3_to_6() {
         assert!(cov > 0.1, "level {level}: cloud covers {cov}");
     }
 }
+
+#[test]
+fn eye_inside_base_sphere() {
+    let s = scene(ProjectionKind::Pinhole, 120, 90, vec![cloud(4)], 0.2);
+    let pose = CameraPose::from_attitude(DVec3::new(100.0, 150.0, -300.0), 25.0, -10.0, 5.0);
+    assert_agree(&s, pose, 2, "eye inside base sphere");
+}
+
+#[test]
+fn eye_inside_leaf_sphere() {
+    let spec = cloud(4);
+    let gen = cloudslice::model::CloudGenerator::new(spec.clone());
+    let mut leaves = Vec::new();
+    gen.for_each_at_level(4, 0.0, |s| leaves.push(*s));
+    // A leaf, and the eye a third of its radius from its centre.
+    let leaf = leaves[leaves.len() / 3];
+    let eye = leaf.center + DVec3::new(0.2, 0.1, -0.25) * leaf.radius;
+    let s = scene(ProjectionKind::Pinhole, 120, 90, vec![spec], 0.2);
+    for heading in [0.0, 135.0] {
+        let pose = CameraPose::from_attitude(eye, heading, 15.0, 0.0);
+        let cov = assert_agree(&s, pose, 2, "eye inside leaf sphere");
+        assert_eq!(cov, 1.0, "inside a sphere every ray meets it");
+    }
+}
+
+#[test]
+fn cloud_half_behind_the_eye() {
+    let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(4)], 0.2);
+    let pose = CameraPose::from_attitude(DVec3::new(1100.0, 0.0, 0.0), -20.0, 0.0, 0.0);
+    // The base sphere straddles the eye's plane.
+    let c = pose.world_to_camera(DVec3::ZERO);
+    assert!(c.z.abs() < 1000.0);
+    let cov = assert_agree(&s, pose, 2, "half behind");
+    assert!(cov > 0.05);
+}
+
+#[test]
+fn angular_projection() {
+    let s = scene(ProjectionKind::Angular, 160, 120, vec![cloud(4)], 0.2);
+    assert_agree(&s, table1_pose(), 2, "angular");
+    // A wide angular view from inside, past 180°.
+    let mut wide = scene(ProjectionKind::Angular, 160, 80, vec![cloud(4)], 0.2);
+    wide.projection = Projection::new(ProjectionKind::Angular, 160, 80, 240.0, Some(120.0));
+    let pose = CameraPose::from_attitude(DVec3::new(0.0, -200.0, -600.0), 10.0, 0.0, 0.0);
+    assert_agree(&wide, pose, 2, "angular 240°");
+}
+
+#[test]
+fn pitched_and_rolled_camera() {
+    let s = scene(ProjectionKind::Pinhole, 120, 120, vec![cloud(4)], 0.2);
+    let pose = CameraPose::from_attitude(DVec3::new(300.0, -2500.0, -600.0), 30.0, 80.0, 120.0);
+    let cov = assert_agree(&s, pose, 2, "pitch 80 roll 120");
+    assert!(cov > 0.05, "the camera looks up at the cloud: {cov}");
+}
+
+#[test]
+fn early_exit_on_and_off_and_threads() {
+    for min_t in [0.0, 0.2, 0.6] {
+        let s = scene(ProjectionKind::Pinhole, 96, 72, vec![cloud(5)], min_t);
+        for threads in [1, 3] {
+            assert_agree(&s, table1_pose(), threads, &format!("min_t {min_t} threads {threads}"));
+        }
+    }
+}
+
+#[test]
+fn several_clouds_overlapping() {
+    let mut second = cloud(4);
+    second.center = DVec3::new(700.0, 300.0, 600.0);
+    second.seed = 7;
+    second.radius = 800.0;
+    let s = scene(ProjectionKind::Pinhole, 128, 96, vec![cloud(4), second], 0.2);
+    assert_agree(&s, table1_pose(), 2, "two clouds");
+}
+
+/// One sphere (level 0): the alpha of a pixel is `1 − T'` from the chord
+/// whose length follows from the ray's distance to the centre.
+#[test]
+fn single_sphere_closed_form() {
+    let mut one = cloud(0);
+    one.radius = 100.0;
+    one.center = DVec3::new(30.0, -20.0, 500.0);
+    let (w, h) = (64u32, 48u32);
+    let s = scene(ProjectionKind::Pinhole, w, h, vec![one.clone()], 0.0);
+    let pose = CameraPose::from_attitude(DVec3::ZERO, 0.0, 0.0, 0.0);
+    let sigma = -(0.02f64.ln()) / one.visibility;
+    let mut checked = 0;
+    for alg in [Algorithm::Fast, Algorithm::Classic] {
+        let fb = render(&s, pose, 0.0, alg, 2);
+        for j in 0..h {
+            for i in 0..w {
+                let dir = s.projection.spec_direction(i, j).normalize();
+                let dist = one.center.cross(dir).length();
+                let a = fb.rgba[fb.index(i, j)][3] as f64;
+                if dist >= one.radius {
+                    assert_eq!(a, 0.0);
+                    continue;
+                }
+                let chord = 2.0 * (one.radius * one.radius - dist * dist).sqrt();
+                let f = 1.0 - dist / one.radius;
+                let t_mod = (-sigma * chord).exp() * f + 1.0 - f;
+                assert!((a - (1.0 - t_mod)).abs() < 1e-6, "{alg:?} ({i},{j}): {a} vs {}", 1.0 - t_mod);
+                let z = fb.depth[fb.index(i, j)] as f64;
+                let entry = one.center.dot(dir) - chord / 2.0;
+                assert!((z - entry).abs() < 1e-3, "depth {z} vs {entry}");
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 200, "{checked} pixels inside the disc");
+    // With the early exit the centre ray goes opaque: A = 1, colour renormalised.
+    one.center = DVec3::new(0.0, 0.0, 500.0);
+    let s = scene(ProjectionKind::Pinhole, w, h, vec![one], 0.2);
+    for alg in [Algorithm::Fast, Algorithm::Classic] {
+        let fb = render(&s, pose, 0.0, alg, 1);
+        let dir = s.projection.spec_direction(w / 2, h / 2).normalize();
+        let px = fb.rgba[fb.index(w / 2, h / 2)];
+        assert_eq!(px[3], 1.0);
+        let cos_sun = {
+            let c = DVec3::new(0.0, 0.0, 500.0);
+            let entry = c.dot(dir) - (100.0f64.powi(2) - c.cross(dir).length_squared()).sqrt();
+            ((dir * entry - c) / 100.0).dot(s.shading.sun_direction)
+        };
+        let expect = s.shading.color(cos_sun);
+        for ch in 0..3 {
+            assert!((px[ch] as f64 - expect[ch]).abs() < 1e-5, "{alg:?} {px:?} vs {expect:?}");
+        }
+    }
+}
+
+#[test]
+fn deterministic_across_runs_and_threads() {
+    let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(5)], 0.2);
+    for alg in [Algorithm::Fast, Algorithm::Classic] {
+        let a = render(&s, table1_pose(), 0.0, alg, 1);
+        let b = render(&s, table1_pose(), 0.0, alg, 2);
+        let c = render(&s, table1_pose(), 0.0, alg, 2);
+        assert!(a == b && b == c, "{alg:?} differs across runs or threads");
+    }
+}
