@@ -25,11 +25,12 @@ fn main() {
     let (fb, st) = out.unwrap();
     println!("{times:?} ms {st:?}");
     let sky = s.shading.sky_color;
+    if args.get(5).map(String::as_str) == Some("nosave") { return; }
     let img = image::RgbImage::from_fn(800, 600, |i, j| {
         let p = fb.rgba[fb.index(i, j)];
         let t = 1.0 - p[3];
         let enc = |x: f32| { let x = x.clamp(0.0, 1.0); let v = if x <= 0.0031308 { 12.92 * x } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 }; (v * 255.0 + 0.5) as u8 };
         image::Rgb([enc(p[0] + t * sky[0] as f32), enc(p[1] + t * sky[1] as f32), enc(p[2] + t * sky[2] as f32)])
     });
-    img.save(format!("/tmp/preview_{level}_{}.png", args[2])).unwrap();
+    if args.get(5).map(String::as_str) != Some("nosave") { img.save(format!("/tmp/preview_{level}_{}.png", args[2])).unwrap(); }
 }

@@ -305,14 +305,96 @@ impl Projection {
         let top = if b_hi == f64::INFINITY {
             0.0
         } else {
-            (row_of(b_hi).ceil() - 1.0).max(0.0)
+            (ceil_fast(row_of(b_hi)) - 1.0).max(0.0)
         };
         let bottom = if b_lo == f64::NEG_INFINITY {
             h - 1.0
         } else {
-            (row_of(b_lo).floor() + 1.0).min(h - 1.0)
+            (floor_fast(row_of(b_lo)) + 1.0).min(h - 1.0)
         };
         // NaN compares false, so a NaN bound gives the empty range.
+        if top <= bottom {
+            Some((top as u32, bottom as u32))
+        } else {
+            None
+        }
+    }
+
+    /// Columns whose β-slice can meet the sphere of camera-space centre `c`
+    /// and radius `r`, widened by one column each side (the per-column slice
+    /// test decides the edges); inclusive, `None` when empty. The slices
+    /// tangent to the sphere have `tan β = (xz ± r√(x² + z² − r²))/(z² − r²)`,
+    /// the seed's α formula turned on its side; when the sphere reaches the
+    /// eye's side plane (z ≤ r) every column is returned.
+    pub fn columns_for_sphere(&self, c: DVec3, r: f64) -> Option<(u32, u32)> {
+        let all = Some((0, self.width - 1));
+        let (x, z) = (c.x, c.z);
+        let r2 = r * r;
+        let big_a = x * x + z * z - r2;
+        if big_a <= 0.0 || z <= r {
+            return all;
+        }
+        if self.kind == ProjectionKind::Angular && self.fov_x >= std::f64::consts::PI {
+            // tan β is not monotone over such a view.
+            return all;
+        }
+        let s = r * big_a.sqrt();
+        let den = z * z - r2;
+        let (u1, u2) = ((x * z - s) / den, (x * z + s) / den);
+        let w = self.width as f64;
+        let col_of = |u: f64| -> f64 {
+            match self.kind {
+                ProjectionKind::Pinhole => 0.5 * w * (u / self.tan_half_x + 1.0) - 0.5,
+                ProjectionKind::Angular => w * (u.atan() / self.fov_x + 0.5) - 0.5,
+            }
+        };
+        let lo = (ceil_fast(col_of(u1)) - 1.0).max(0.0);
+        let hi = (floor_fast(col_of(u2)) + 1.0).min(w - 1.0);
+        if lo <= hi {
+            Some((lo as u32, hi as u32))
+        } else {
+            None
+        }
+    }
+
+    /// Rows whose rays, in any column, can meet the sphere of camera-space
+    /// centre `c` and radius `r`, widened by one row each side; inclusive,
+    /// `None` when empty. With [`Projection::columns_for_sphere`] this is the
+    /// sphere's bounding rectangle on the image: conservative, cheap, for
+    /// culling. Pinhole: the planes through the x axis tangent to the sphere,
+    /// `v = (yz ± r√(y² + z² − r²))/(z² − r²)`; angular: the elevation cone
+    /// `asin(y/|c|) ± asin(r/|c|)`.
+    pub fn rows_for_sphere(&self, c: DVec3, r: f64) -> Option<(u32, u32)> {
+        let all = Some((0, self.height - 1));
+        let r2 = r * r;
+        let h = self.height as f64;
+        let (top, bottom) = match self.kind {
+            ProjectionKind::Pinhole => {
+                let (y, z) = (c.y, c.z);
+                let big_a = y * y + z * z - r2;
+                if big_a <= 0.0 || z <= r {
+                    return all;
+                }
+                let s = r * big_a.sqrt();
+                let den = z * z - r2;
+                let (v_lo, v_hi) = ((y * z - s) / den, (y * z + s) / den);
+                let row_of = |v: f64| 0.5 * h * (1.0 - v / self.tan_half_y) - 0.5;
+                (row_of(v_hi), row_of(v_lo))
+            }
+            ProjectionKind::Angular => {
+                let len2 = c.length_squared();
+                if len2 <= r2 {
+                    return all;
+                }
+                let len = len2.sqrt();
+                let centre = (c.y / len).asin();
+                let half = (r / len).asin();
+                let row_of = |alpha: f64| h * (0.5 - alpha / self.fov_y) - 0.5;
+                (row_of(centre + half), row_of(centre - half))
+            }
+        };
+        let top = (ceil_fast(top) - 1.0).max(0.0);
+        let bottom = (floor_fast(bottom) + 1.0).min(h - 1.0);
         if top <= bottom {
             Some((top as u32, bottom as u32))
         } else {
@@ -364,8 +446,41 @@ impl Projection {
     }
 }
 
+/// `x.floor()` for the pixel-index range, without the libm call that
+/// baseline x86-64 needs (no SSE4.1 `roundsd`). Values far outside the
+/// image saturate, which the callers clamp anyway; NaN stays NaN.
+#[inline]
+fn floor_fast(x: f64) -> f64 {
+    if !(x.abs() < 1e15) {
+        return x;
+    }
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+/// `x.ceil()`, as [`floor_fast`].
+#[inline]
+fn ceil_fast(x: f64) -> f64 {
+    -floor_fast(-x)
+}
+
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_floor_and_ceil() {
+        for x in [-3.5, -3.0, -0.2, 0.0, 0.7, 2.0, 1e14 + 0.5, -1e16, 1e300, f64::INFINITY] {
+            assert_eq!(super::floor_fast(x), x.floor(), "{x}");
+            assert_eq!(super::ceil_fast(x), x.ceil(), "{x}");
+        }
+        assert!(super::floor_fast(f64::NAN).is_nan());
+    }
+
     use super::*;
 
     fn close(a: DVec3, b: DVec3) -> bool {
@@ -428,6 +543,60 @@ mod tests {
         assert!((d0.x.abs() - d1.y.abs()).abs() < 1e-12);
     }
 
+    /// The column range never misses a column whose slice meets the sphere.
+    #[test]
+    fn sphere_columns_are_conservative() {
+        let mut state = 99u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (kind, fov) in [(ProjectionKind::Pinhole, 70.0), (ProjectionKind::Angular, 100.0)] {
+            let p = Projection::new(kind, 64, 8, fov, None);
+            for _ in 0..5000 {
+                let c = DVec3::new((rnd() - 0.5) * 60.0, 0.0, (rnd() - 0.2) * 60.0);
+                let r = rnd() * 10.0;
+                let range = p.columns_for_sphere(c, r);
+                for i in 0..64 {
+                    if p.column(i).signed_distance(c).abs() < r {
+                        let (lo, hi) = range.expect("meets a slice but empty range");
+                        assert!(lo <= i && i <= hi, "{kind:?} c={c} r={r} i={i}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// The bounding rectangle holds every pixel whose ray meets the sphere.
+    #[test]
+    fn sphere_rectangle_is_conservative() {
+        let mut state = 7u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
+            let p = Projection::new(kind, 24, 20, 80.0, None);
+            for _ in 0..3000 {
+                let c = DVec3::new((rnd() - 0.5) * 50.0, (rnd() - 0.5) * 50.0, (rnd() - 0.2) * 50.0);
+                let r = rnd() * 12.0;
+                let rows = p.rows_for_sphere(c, r);
+                let cols = p.columns_for_sphere(c, r);
+                for i in 0..24 {
+                    for j in 0..20 {
+                        let d = p.ray_direction(i, j);
+                        let t = c.dot(d);
+                        if (c - d * t).length() < r && (t > 0.0 || c.length() < r) {
+                            let (j0, j1) = rows.expect("rows");
+                            let (i0, i1) = cols.expect("cols");
+                            assert!(j0 <= j && j <= j1 && i0 <= i && i <= i1, "{kind:?} c={c} r={r} ({i},{j})");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// The row range never misses a row whose ray meets the circle.
     #[test]
     fn circle_rows_are_conservative() {
@@ -437,7 +606,7 @@ mod tests {
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
-            let p = Projection::new(kind, 16, 64, 70.0, None);
+            let p = Projection::new(kind, 16, 64, 70.0, Some(120.0));
             for _ in 0..3000 {
                 let a = (rnd() - 0.3) * 40.0;
                 let b = (rnd() - 0.5) * 40.0;

@@ -53,6 +53,9 @@ impl Default for FastOptions {
     }
 }
 
+/// Spheres taller than this many rows get exact per-column row ranges.
+const EXACT_ROWS_ABOVE: u32 = 12;
+
 /// A node waiting in the band's front-to-back queue.
 #[derive(Clone, Copy)]
 struct Queued {
@@ -85,61 +88,126 @@ impl Ord for Queued {
     }
 }
 
-/// A pixel of the band: its compositing state and its hits found but not
-/// yet composited, sorted by (entry, order) from `head` on.
+/// Hits of one pixel found but not yet composited, sorted by (entry,
+/// order) from `head` on.
 #[derive(Default)]
-struct PixelState {
-    acc: PixelAccumulator,
-    pending: Vec<Hit>,
+struct Pending {
+    hits: Vec<Hit>,
     head: usize,
 }
 
-impl PixelState {
-    fn reset(&mut self) {
-        self.acc = PixelAccumulator::default();
-        self.pending.clear();
-        self.head = 0;
-    }
-
-    /// Composites the pending hits whose entry is strictly before `frontier`
-    /// (every hit still to be found enters at or after it).
-    #[inline]
-    fn commit_before(&mut self, frontier: f64, shading: &Shading, min_t: f64, stats: &mut RenderStats) {
-        while self.head < self.pending.len() && self.pending[self.head].entry < frontier {
-            stats.hits_composited += 1;
-            let opaque = self.acc.add(&self.pending[self.head], shading, min_t);
-            self.head += 1;
-            if opaque {
-                self.head = self.pending.len();
-            }
-        }
-        if self.head == self.pending.len() && self.head != 0 {
-            self.pending.clear();
-            self.head = 0;
-        }
-    }
-
+impl Pending {
     /// Inserts a hit in (entry, order) order; hits arrive nearly sorted, so
     /// the search runs from the back.
     #[inline]
     fn insert(&mut self, hit: Hit) {
-        let mut at = self.pending.len();
-        while at > self.head && hit.before(&self.pending[at - 1]) {
+        let mut at = self.hits.len();
+        while at > self.head && hit.before(&self.hits[at - 1]) {
             at -= 1;
         }
-        self.pending.insert(at, hit);
+        self.hits.insert(at, hit);
     }
 }
 
-/// Per-thread scratch, reused from band to band and frame to frame.
+/// Per-thread scratch, reused from band to band and frame to frame. Pixels
+/// are column-major within the band (`column * H + row`), split by use: the
+/// opaque bits are what the hot loops read.
 #[derive(Default)]
 struct BandScratch {
     queue: BinaryHeap<Queued>,
-    pixels: Vec<PixelState>,
+    acc: Vec<PixelAccumulator>,
+    pending: Vec<Pending>,
+    /// One bit per pixel, set once its early exit has fired; `words` u64 a column.
+    opaque: Vec<u64>,
+    /// One bit per pixel, set once a hit was found for it.
+    touched: Vec<u64>,
 }
 
 thread_local! {
     static SCRATCH: RefCell<BandScratch> = RefCell::new(BandScratch::default());
+}
+
+/// The pixel state of one band being rendered.
+struct BandPixels<'a> {
+    acc: &'a mut [PixelAccumulator],
+    pending: &'a mut [Pending],
+    opaque: &'a mut [u64],
+    touched: &'a mut [u64],
+    height: usize,
+    words: usize,
+    shading: &'a Shading,
+    min_t: f64,
+}
+
+impl BandPixels<'_> {
+    /// Composites pixel `px`'s pending hits whose entry is strictly before
+    /// `frontier` (every hit still to be found enters at or after it).
+    /// Returns whether the pixel is now opaque (final); only called for
+    /// pixels not yet opaque, or where the answer is not needed.
+    #[inline(always)]
+    fn settle(&mut self, cl: usize, j: u32, frontier: f64, stats: &mut RenderStats) -> bool {
+        let px = cl * self.height + j as usize;
+        let pend = &mut self.pending[px];
+        if pend.head == pend.hits.len() || pend.hits[pend.head].entry >= frontier {
+            // Nothing to composite yet (the common case).
+            return false;
+        }
+        let acc = &mut self.acc[px];
+        while pend.head < pend.hits.len() && pend.hits[pend.head].entry < frontier {
+            stats.hits_composited += 1;
+            let opaque = acc.add(&pend.hits[pend.head], self.shading, self.min_t);
+            pend.head += 1;
+            if opaque {
+                pend.head = pend.hits.len();
+                self.opaque[cl * self.words + j as usize / 64] |= 1 << (j % 64);
+            }
+        }
+        if pend.head == pend.hits.len() {
+            pend.hits.clear();
+            pend.head = 0;
+        }
+        acc.opaque
+    }
+
+    /// Records a hit for pixel `px`.
+    #[inline(always)]
+    fn push(&mut self, cl: usize, j: u32, hit: Hit) {
+        self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
+        self.pending[cl * self.height + j as usize].insert(hit);
+    }
+
+    /// Calls `visit(row)` for every row in `j0..=j1` of band column `cl`
+    /// that is not opaque (all rows when `skip_opaque` is false), in order,
+    /// until it returns `false`. Returns whether it was stopped.
+    #[inline]
+    fn open_rows(&mut self, cl: usize, j0: u32, j1: u32, skip_opaque: bool, mut visit: impl FnMut(&mut Self, u32) -> bool) -> bool {
+        if !skip_opaque {
+            for j in j0..=j1 {
+                if !visit(self, j) {
+                    return true;
+                }
+            }
+            return false;
+        }
+        let (w0, w1) = (j0 as usize / 64, j1 as usize / 64);
+        for w in w0..=w1 {
+            let mut free = !self.opaque[cl * self.words + w];
+            if w == w0 {
+                free &= u64::MAX << (j0 % 64);
+            }
+            if w == w1 && j1 % 64 != 63 {
+                free &= (1u64 << (j1 % 64 + 1)) - 1;
+            }
+            while free != 0 {
+                let j = (w * 64) as u32 + free.trailing_zeros();
+                free &= free - 1;
+                if !visit(self, j) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
 }
 
 /// The rendered pixels of one band, column-major (`column * H + row`).
@@ -211,22 +279,35 @@ fn render_band(
     scratch: &mut BandScratch,
 ) -> BandImage {
     let proj: &Projection = &frame.scene.projection;
-    let h = proj.height;
-    let shading = &frame.scene.shading;
-    let min_t = frame.scene.options.min_transmittance;
+    let h = proj.height as usize;
     let sun = frame.sun_camera;
     let slices = &proj.columns()[first as usize..(first + columns) as usize];
     let (edge0, edge1) = (slices[0], slices[slices.len() - 1]);
+    let last = first + columns - 1;
     let mut stats = RenderStats::default();
 
-    let n_pixels = (columns * h) as usize;
-    if scratch.pixels.len() < n_pixels {
-        scratch.pixels.resize_with(n_pixels, PixelState::default);
+    // Reset the band's pixels (pending lists are left empty by the last flush).
+    let n_pixels = columns as usize * h;
+    let words = h.div_ceil(64);
+    if scratch.acc.len() < n_pixels {
+        scratch.acc.resize(n_pixels, PixelAccumulator::default());
+        scratch.pending.resize_with(n_pixels, Pending::default);
     }
-    let pixels = &mut scratch.pixels[..n_pixels];
-    for px in pixels.iter_mut() {
-        px.reset();
-    }
+    // Accumulators are left at their defaults by the previous flush.
+    scratch.opaque.clear();
+    scratch.opaque.resize(columns as usize * words, 0);
+    scratch.touched.clear();
+    scratch.touched.resize(columns as usize * words, 0);
+    let mut px = BandPixels {
+        acc: &mut scratch.acc[..n_pixels],
+        pending: &mut scratch.pending[..n_pixels],
+        opaque: &mut scratch.opaque,
+        touched: &mut scratch.touched,
+        height: h,
+        words,
+        shading: &frame.scene.shading,
+        min_t: frame.scene.options.min_transmittance,
+    };
     let queue = &mut scratch.queue;
     queue.clear();
     for (ci, cloud) in frame.clouds.iter().enumerate() {
@@ -239,6 +320,12 @@ fn render_band(
             });
         }
     }
+    // The band columns (local indices) whose slices may meet a sphere.
+    let band_columns = |c: glam::DVec3, r: f64| -> Option<(usize, usize)> {
+        let (lo, hi) = proj.columns_for_sphere(c, r)?;
+        let (lo, hi) = (lo.max(first), hi.min(last));
+        (lo <= hi).then(|| ((lo - first) as usize, (hi - first) as usize))
+    };
 
     while let Some(node) = queue.pop() {
         let s = node.sphere;
@@ -247,13 +334,21 @@ fn render_band(
         let frontier = node.key;
         if frame.is_leaf(ci, &s) {
             // Seed steps 4–6 for every column of the band the sphere meets.
+            let Some(((cl0, cl1), rect_rows)) = band_columns(c, s.radius).zip(proj.rows_for_sphere(c, s.radius))
+            else {
+                continue;
+            };
+            // A sphere a few rows tall takes its bounding rows in every column
+            // (the chord test rejects the corners); a taller one gets the
+            // exact rows of its circle in each slice (seed step 4).
+            let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
             let r = s.radius;
             let r2 = r * r;
             let q = c.length_squared() - r2;
             let c_sun = c.dot(sun);
             let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
             let order = hit_order(ci, s.index);
-            for (cl, slice) in slices.iter().enumerate() {
+            for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
                 stats.spheres_tested += 1;
                 // Slice test (seed eqs. 1–3).
                 let d = slice.signed_distance(c);
@@ -264,23 +359,20 @@ fn render_band(
                 let a = slice.forward_coordinate(c);
                 let b = c.y;
                 let i = first + cl as u32;
-                let Some((j0, j1)) = proj.rows_for_circle(i, a, b, (r2 - d2).sqrt()) else {
-                    continue;
+                let (j0, j1) = if exact_rows {
+                    match proj.rows_for_circle(i, a, b, (r2 - d2).sqrt()) {
+                        Some(rows) => rows,
+                        None => continue,
+                    }
+                } else {
+                    rect_rows
                 };
                 let dirs = proj.column_slice_directions(i);
                 // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
                 let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-                let col = &mut pixels[cl * h as usize..(cl + 1) * h as usize];
-                for j in j0..=j1 {
-                    let px = &mut col[j as usize];
-                    if opts.occlusion {
-                        if px.acc.opaque {
-                            continue;
-                        }
-                        px.commit_before(frontier, shading, min_t, &mut stats);
-                        if px.acc.opaque {
-                            continue;
-                        }
+                px.open_rows(cl, j0, j1, opts.occlusion, |px, j| {
+                    if opts.occlusion && px.settle(cl, j, frontier, &mut stats) {
+                        return true;
                     }
                     let [cg, sg] = dirs[j as usize];
                     // Nearest-approach distance and in-slice offset of the centre.
@@ -290,16 +382,22 @@ fn render_band(
                     if let Some((entry, exit)) = chord(p, h2, q, r2) {
                         stats.hits_computed += 1;
                         let cos_sun = (entry * (cg * sun_a + sg * sun.y) - c_sun) / r;
-                        px.insert(make_hit(entry, exit, h2, r, sigma, cos_sun, order));
+                        px.push(cl, j, make_hit(entry, exit, h2, r, sigma, cos_sun, order));
                     }
-                }
+                    true
+                });
             }
             continue;
         }
-        if opts.occlusion && !covers_open_pixel(proj, slices, first, pixels, &s, frontier, shading, min_t, &mut stats)
-        {
-            stats.subtrees_culled += 1;
-            continue;
+        if opts.occlusion {
+            // Drop the subtree when every pixel under its bound is final.
+            let open = band_columns(c, s.bound())
+                .zip(proj.rows_for_sphere(c, s.bound()))
+                .is_some_and(|(cols, rows)| covers_open_pixel(&mut px, cols, rows, frontier, &mut stats));
+            if !open {
+                stats.subtrees_culled += 1;
+                continue;
+            }
         }
         for child in frame.children(ci, &s) {
             stats.spheres_tested += 1;
@@ -313,14 +411,20 @@ fn render_band(
         }
     }
 
-    // Everything is found: composite what remains, in order.
-    let mut rgba = Vec::with_capacity(n_pixels);
-    let mut depth = Vec::with_capacity(n_pixels);
-    for px in pixels.iter_mut() {
-        px.commit_before(f64::INFINITY, shading, min_t, &mut stats);
-        let (c, z) = px.acc.resolve();
-        rgba.push(c);
-        depth.push(z);
+    // Everything is found: composite what remains, in order, and leave the
+    // accumulators at their defaults for the next band.
+    let mut rgba = vec![[0.0f32; 4]; n_pixels];
+    let mut depth = vec![f32::INFINITY; n_pixels];
+    for w in 0..px.touched.len() {
+        let mut bits = px.touched[w];
+        while bits != 0 {
+            let (cl, j) = (w / words, ((w % words) * 64) as u32 + bits.trailing_zeros());
+            let k = cl * h + j as usize;
+            bits &= bits - 1;
+            px.settle(cl, j, f64::INFINITY, &mut stats);
+            (rgba[k], depth[k]) = px.acc[k].resolve();
+            px.acc[k] = PixelAccumulator::default();
+        }
     }
     BandImage {
         first_column: first,
@@ -331,42 +435,17 @@ fn render_band(
     }
 }
 
-/// Whether some pixel under the bound of `s` in this band can still change:
-/// it is not opaque after compositing everything before `frontier`.
-#[allow(clippy::too_many_arguments)]
+/// Whether some pixel of the bounding rectangle of `s` in band columns
+/// `cl0..=cl1` and rows `j0..=j1` can still change: it is not opaque after
+/// compositing everything before `frontier`. The rectangle holds every
+/// pixel the subtree can reach, so `false` means the subtree cannot change
+/// the image.
 fn covers_open_pixel(
-    proj: &Projection,
-    slices: &[ColumnSlice],
-    first: u32,
-    pixels: &mut [PixelState],
-    s: &Sphere,
+    px: &mut BandPixels,
+    (cl0, cl1): (usize, usize),
+    (j0, j1): (u32, u32),
     frontier: f64,
-    shading: &Shading,
-    min_t: f64,
     stats: &mut RenderStats,
 ) -> bool {
-    let h = proj.height as usize;
-    let r = s.bound();
-    for (cl, slice) in slices.iter().enumerate() {
-        let d = slice.signed_distance(s.center);
-        if d.abs() >= r {
-            continue;
-        }
-        let i = first + cl as u32;
-        let rho = (r * r - d * d).sqrt();
-        let Some((j0, j1)) = proj.rows_for_circle(i, slice.forward_coordinate(s.center), s.center.y, rho)
-        else {
-            continue;
-        };
-        for px in &mut pixels[cl * h + j0 as usize..=cl * h + j1 as usize] {
-            if px.acc.opaque {
-                continue;
-            }
-            px.commit_before(frontier, shading, min_t, stats);
-            if !px.acc.opaque {
-                return true;
-            }
-        }
-    }
-    false
+    (cl0..=cl1).any(|cl| px.open_rows(cl, j0, j1, true, |px, j| px.settle(cl, j, frontier, stats)))
 }
