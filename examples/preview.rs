@@ -12,7 +12,8 @@ fn main() {
         vec![CloudSpec { center: DVec3::ZERO, radius: 1000.0, levels: level, child_scale: 0.58, jitter_deg: 30.0, flatten: 0.5, seed: 1, visibility: 100.0, wind: DVec3::ZERO, evolution: 0.0 }],
         Shading::default(), RenderOptions::default());
     let pose = CameraPose::from_attitude(DVec3::new(0.0, 0.0, -2800.0), 0.0, 0.0, 0.0);
-    let r = Renderer::new(alg, threads).unwrap();
+    let bw: u32 = std::env::var("BAND").ok().and_then(|v| v.parse().ok()).unwrap_or(16);
+    let r = Renderer::new(alg, threads).unwrap().with_fast_options(cloudslice::fast::FastOptions { band_width: bw, occlusion: true });
     let f = s.frame(pose, 0.0);
     let mut times = vec![];
     let mut out = None;

@@ -357,6 +357,40 @@ impl Projection {
         }
     }
 
+    /// The sphere's bounding rectangle on the image: `(columns, rows)`,
+    /// inclusive, as [`Projection::columns_for_sphere`] and
+    /// [`Projection::rows_for_sphere`] give them, with one shared reciprocal
+    /// for a pinhole sphere wholly in front (the common case).
+    #[inline]
+    pub fn screen_rect(&self, c: DVec3, r: f64) -> Option<((u32, u32), (u32, u32))> {
+        let r2 = r * r;
+        let zz = c.z * c.z - r2;
+        let au = c.x * c.x + zz;
+        let av = c.y * c.y + zz;
+        if self.kind != ProjectionKind::Pinhole || c.z <= r || au <= 0.0 || av <= 0.0 {
+            return Some((self.columns_for_sphere(c, r)?, self.rows_for_sphere(c, r)?));
+        }
+        let inv = 1.0 / zz;
+        let (w, h) = (self.width as f64, self.height as f64);
+        let su = r * au.sqrt();
+        let sv = r * av.sqrt();
+        let (kx, ky) = (0.5 * w / self.tan_half_x, 0.5 * h / self.tan_half_y);
+        // Column 0.5w(u/tanX + 1) − 0.5, row 0.5h(1 − v/tanY) − 0.5.
+        let col_lo = ((c.x * c.z - su) * inv) * kx + (0.5 * w - 0.5);
+        let col_hi = ((c.x * c.z + su) * inv) * kx + (0.5 * w - 0.5);
+        let row_lo = (0.5 * h - 0.5) - ((c.y * c.z + sv) * inv) * ky;
+        let row_hi = (0.5 * h - 0.5) - ((c.y * c.z - sv) * inv) * ky;
+        let i0 = (ceil_fast(col_lo) - 1.0).max(0.0);
+        let i1 = (floor_fast(col_hi) + 1.0).min(w - 1.0);
+        let j0 = (ceil_fast(row_lo) - 1.0).max(0.0);
+        let j1 = (floor_fast(row_hi) + 1.0).min(h - 1.0);
+        if i0 <= i1 && j0 <= j1 {
+            Some(((i0 as u32, i1 as u32), (j0 as u32, j1 as u32)))
+        } else {
+            None
+        }
+    }
+
     /// Rows whose rays, in any column, can meet the sphere of camera-space
     /// centre `c` and radius `r`, widened by one row each side; inclusive,
     /// `None` when empty. With [`Projection::columns_for_sphere`] this is the
@@ -582,6 +616,7 @@ mod tests {
                 let r = rnd() * 12.0;
                 let rows = p.rows_for_sphere(c, r);
                 let cols = p.columns_for_sphere(c, r);
+                let rect = p.screen_rect(c, r);
                 for i in 0..24 {
                     for j in 0..20 {
                         let d = p.ray_direction(i, j);
@@ -590,6 +625,8 @@ mod tests {
                             let (j0, j1) = rows.expect("rows");
                             let (i0, i1) = cols.expect("cols");
                             assert!(j0 <= j && j <= j1 && i0 <= i && i <= i1, "{kind:?} c={c} r={r} ({i},{j})");
+                            let ((i0, i1), (j0, j1)) = rect.expect("rect");
+                            assert!(j0 <= j && j <= j1 && i0 <= i && i <= i1, "rect {kind:?} c={c} r={r} ({i},{j})");
                         }
                     }
                 }

@@ -9,38 +9,37 @@
 //!    exact test on the band's two edge planes, [`band_meets`]). The seed's
 //!    per-column slice test (eqs. 1–3) is then made per column for every
 //!    rendered sphere, so generating a node is shared by the band's columns.
-//! 2. Nodes are visited front to back, by a lower bound of the entry distance
-//!    of anything in their subtree (`|c| − R`), from a binary heap instead of
-//!    the seed's two level lists. Each pixel keeps the hits not yet
-//!    composited sorted by entry, and composites every hit whose entry lies
-//!    before the current bound: nothing found later can come before it.
-//!    Compositing thus happens in exactly the order of the seed's step 7
-//!    sort, and the result is the same as sorting the whole list.
-//! 3. Occlusion: a pixel whose early exit has fired (SPEC section 4 step 7) is
-//!    final, so its rows are skipped, and a node all of whose pixels are final
-//!    is dropped with its whole subtree. The image is unchanged; only work
-//!    that the full sort would have thrown away is not done.
-//!
-//! For every rendered sphere and column: the circle in the slice (centre
-//! `a, b`, radius `ρ = sqrt(r² − d²)`), its rows ([`Projection::rows_for_circle`],
-//! SPEC step 4) and for each row the chord by the stable seed eq. 5 (step 5),
-//! with the direction tables of seed step 6.
+//! 2. For every rendered sphere and column of its range: the circle in the
+//!    slice (centre `a, b`, radius `ρ = sqrt(r² − d²)`), its rows (SPEC step
+//!    4, [`Projection::rows_for_circle`], or the sphere's bounding rows when it
+//!    is only a few rows tall) and, per row, the chord by the stable seed
+//!    eq. 5 (step 5) with the direction tables of seed step 6. The hit goes
+//!    into the pixel's list, kept sorted by (entry, order) (step 7).
+//! 3. Occlusion, exact: each pixel knows the *saturation depth* of the hits
+//!    it holds, the entry of the hit at which its sorted list first brings
+//!    `Π T'` to `min_transmittance` (SPEC section 4 step 7). A hit entering
+//!    beyond it can never be composited, because more hits in front only
+//!    lower the product and move the exit earlier; so it is not stored, the
+//!    list is cut after the saturating hit, and a subtree whose entry bound
+//!    `|c| − R` lies beyond the saturation depth of every pixel under its
+//!    bounding rectangle is dropped whole. Nodes are visited depth first,
+//!    nearest child first, so that the front saturates pixels before what
+//!    lies behind is reached. The final image is that of the full sort.
+//! 4. Each pixel's list is composited front to back at the end of the band.
 
 use crate::camera::{ColumnSlice, Projection};
 use crate::composite::{chord, hit_order, make_hit, FrameBuffer, Hit, PixelAccumulator};
 use crate::model::Sphere;
-use crate::scene::{FrameSetup, RenderStats, Shading};
+use crate::scene::{FrameSetup, RenderStats};
 use rayon::prelude::*;
 use std::cell::RefCell;
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
 
 /// Tuning of the fast renderer. Neither field changes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FastOptions {
     /// Columns per band (the parallel unit and the unit of tree descent).
     pub band_width: u32,
-    /// Skip rows and subtrees whose pixels are already opaque.
+    /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
 }
 
@@ -56,70 +55,13 @@ impl Default for FastOptions {
 /// Spheres taller than this many rows get exact per-column row ranges.
 const EXACT_ROWS_ABOVE: u32 = 12;
 
-/// A node waiting in the band's front-to-back queue.
-#[derive(Clone, Copy)]
-struct Queued {
-    /// Lower bound of the entry distance of every ray into the subtree.
-    key: f64,
-    cloud: u32,
-    sphere: Sphere,
-}
-
-impl PartialEq for Queued {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == Ordering::Equal
-    }
-}
-impl Eq for Queued {}
-impl PartialOrd for Queued {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl Ord for Queued {
-    /// Reversed, so that `BinaryHeap` pops the nearest node first; ties by
-    /// cloud and index so that the order is total.
-    fn cmp(&self, other: &Self) -> Ordering {
-        other
-            .key
-            .total_cmp(&self.key)
-            .then(other.cloud.cmp(&self.cloud))
-            .then(other.sphere.index.cmp(&self.sphere.index))
-    }
-}
-
-/// Hits of one pixel found but not yet composited, sorted by (entry,
-/// order) from `head` on.
-#[derive(Default)]
-struct Pending {
-    hits: Vec<Hit>,
-    head: usize,
-}
-
-impl Pending {
-    /// Inserts a hit in (entry, order) order; hits arrive nearly sorted, so
-    /// the search runs from the back.
-    #[inline]
-    fn insert(&mut self, hit: Hit) {
-        let mut at = self.hits.len();
-        while at > self.head && hit.before(&self.hits[at - 1]) {
-            at -= 1;
-        }
-        self.hits.insert(at, hit);
-    }
-}
-
 /// Per-thread scratch, reused from band to band and frame to frame. Pixels
-/// are column-major within the band (`column * H + row`), split by use: the
-/// opaque bits are what the hot loops read.
+/// are column-major within the band (`column * H + row`).
 #[derive(Default)]
 struct BandScratch {
-    queue: BinaryHeap<Queued>,
-    acc: Vec<PixelAccumulator>,
-    pending: Vec<Pending>,
-    /// One bit per pixel, set once its early exit has fired; `words` u64 a column.
-    opaque: Vec<u64>,
-    /// One bit per pixel, set once a hit was found for it.
+    stack: Vec<(u32, Sphere)>,
+    hits: Vec<Vec<Hit>>,
+    saturation: Vec<f64>,
     touched: Vec<u64>,
 }
 
@@ -127,86 +69,48 @@ thread_local! {
     static SCRATCH: RefCell<BandScratch> = RefCell::new(BandScratch::default());
 }
 
-/// The pixel state of one band being rendered.
+/// The pixels of one band being rendered.
 struct BandPixels<'a> {
-    acc: &'a mut [PixelAccumulator],
-    pending: &'a mut [Pending],
-    opaque: &'a mut [u64],
+    /// Per pixel: the hits that can still be composited, sorted by (entry, order).
+    hits: &'a mut [Vec<Hit>],
+    /// Per pixel: entry of the hit at which the list saturates (infinity
+    /// while it does not). Nothing entering beyond it can matter.
+    saturation: &'a mut [f64],
+    /// One bit per pixel that holds hits; `words` u64 a column.
     touched: &'a mut [u64],
     height: usize,
     words: usize,
-    shading: &'a Shading,
     min_t: f64,
+    occlusion: bool,
 }
 
 impl BandPixels<'_> {
-    /// Composites pixel `px`'s pending hits whose entry is strictly before
-    /// `frontier` (every hit still to be found enters at or after it).
-    /// Returns whether the pixel is now opaque (final); only called for
-    /// pixels not yet opaque, or where the answer is not needed.
-    #[inline(always)]
-    fn settle(&mut self, cl: usize, j: u32, frontier: f64, stats: &mut RenderStats) -> bool {
-        let px = cl * self.height + j as usize;
-        let pend = &mut self.pending[px];
-        if pend.head == pend.hits.len() || pend.hits[pend.head].entry >= frontier {
-            // Nothing to composite yet (the common case).
-            return false;
-        }
-        let acc = &mut self.acc[px];
-        while pend.head < pend.hits.len() && pend.hits[pend.head].entry < frontier {
-            stats.hits_composited += 1;
-            let opaque = acc.add(&pend.hits[pend.head], self.shading, self.min_t);
-            pend.head += 1;
-            if opaque {
-                pend.head = pend.hits.len();
-                self.opaque[cl * self.words + j as usize / 64] |= 1 << (j % 64);
-            }
-        }
-        if pend.head == pend.hits.len() {
-            pend.hits.clear();
-            pend.head = 0;
-        }
-        acc.opaque
-    }
-
-    /// Records a hit for pixel `px`.
-    #[inline(always)]
-    fn push(&mut self, cl: usize, j: u32, hit: Hit) {
-        self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
-        self.pending[cl * self.height + j as usize].insert(hit);
-    }
-
-    /// Calls `visit(row)` for every row in `j0..=j1` of band column `cl`
-    /// that is not opaque (all rows when `skip_opaque` is false), in order,
-    /// until it returns `false`. Returns whether it was stopped.
+    /// Adds a hit to pixel (cl, j), keeping the list sorted, and with
+    /// occlusion on cuts the list after the hit at which `Π T'` first
+    /// reaches `min_t` (exactly the product compositing will form, in the
+    /// same order).
     #[inline]
-    fn open_rows(&mut self, cl: usize, j0: u32, j1: u32, skip_opaque: bool, mut visit: impl FnMut(&mut Self, u32) -> bool) -> bool {
-        if !skip_opaque {
-            for j in j0..=j1 {
-                if !visit(self, j) {
-                    return true;
-                }
-            }
-            return false;
+    fn insert(&mut self, cl: usize, j: u32, hit: Hit) {
+        let px = cl * self.height + j as usize;
+        self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
+        let list = &mut self.hits[px];
+        let mut at = list.len();
+        while at > 0 && hit.before(&list[at - 1]) {
+            at -= 1;
         }
-        let (w0, w1) = (j0 as usize / 64, j1 as usize / 64);
-        for w in w0..=w1 {
-            let mut free = !self.opaque[cl * self.words + w];
-            if w == w0 {
-                free &= u64::MAX << (j0 % 64);
-            }
-            if w == w1 && j1 % 64 != 63 {
-                free &= (1u64 << (j1 % 64 + 1)) - 1;
-            }
-            while free != 0 {
-                let j = (w * 64) as u32 + free.trailing_zeros();
-                free &= free - 1;
-                if !visit(self, j) {
-                    return true;
-                }
+        list.insert(at, hit);
+        if !self.occlusion || self.min_t <= 0.0 {
+            return;
+        }
+        let mut t = 1.0;
+        for (n, h) in list.iter().enumerate() {
+            t *= h.transmittance;
+            if t <= self.min_t {
+                self.saturation[px] = h.entry;
+                list.truncate(n + 1);
+                return;
             }
         }
-        false
     }
 }
 
@@ -281,149 +185,98 @@ fn render_band(
     let proj: &Projection = &frame.scene.projection;
     let h = proj.height as usize;
     let sun = frame.sun_camera;
+    let min_t = frame.scene.options.min_transmittance;
     let slices = &proj.columns()[first as usize..(first + columns) as usize];
     let (edge0, edge1) = (slices[0], slices[slices.len() - 1]);
     let last = first + columns - 1;
     let mut stats = RenderStats::default();
 
-    // Reset the band's pixels (pending lists are left empty by the last flush).
+    // Reset the band (hit lists are left empty by the previous flush).
     let n_pixels = columns as usize * h;
     let words = h.div_ceil(64);
-    if scratch.acc.len() < n_pixels {
-        scratch.acc.resize(n_pixels, PixelAccumulator::default());
-        scratch.pending.resize_with(n_pixels, Pending::default);
+    if scratch.hits.len() < n_pixels {
+        scratch.hits.resize_with(n_pixels, Vec::new);
     }
-    // Accumulators are left at their defaults by the previous flush.
-    scratch.opaque.clear();
-    scratch.opaque.resize(columns as usize * words, 0);
+    scratch.saturation.clear();
+    scratch.saturation.resize(n_pixels, f64::INFINITY);
     scratch.touched.clear();
     scratch.touched.resize(columns as usize * words, 0);
     let mut px = BandPixels {
-        acc: &mut scratch.acc[..n_pixels],
-        pending: &mut scratch.pending[..n_pixels],
-        opaque: &mut scratch.opaque,
+        hits: &mut scratch.hits[..n_pixels],
+        saturation: &mut scratch.saturation,
         touched: &mut scratch.touched,
         height: h,
         words,
-        shading: &frame.scene.shading,
-        min_t: frame.scene.options.min_transmittance,
+        min_t,
+        occlusion: opts.occlusion,
     };
-    let queue = &mut scratch.queue;
-    queue.clear();
-    for (ci, cloud) in frame.clouds.iter().enumerate() {
+    let stack = &mut scratch.stack;
+    stack.clear();
+    for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            queue.push(Queued {
-                key: entry_bound(&cloud.root),
-                cloud: ci as u32,
-                sphere: cloud.root,
-            });
+            stack.push((ci as u32, cloud.root));
         }
     }
-    // The band columns (local indices) whose slices may meet a sphere.
-    let band_columns = |c: glam::DVec3, r: f64| -> Option<(usize, usize)> {
-        let (lo, hi) = proj.columns_for_sphere(c, r)?;
+    // A sphere's bounding rectangle: band columns (local) and rows.
+    let band_rect = |c: glam::DVec3, r: f64| -> Option<((usize, usize), (u32, u32))> {
+        let ((lo, hi), rows) = proj.screen_rect(c, r)?;
         let (lo, hi) = (lo.max(first), hi.min(last));
-        (lo <= hi).then(|| ((lo - first) as usize, (hi - first) as usize))
+        (lo <= hi).then(|| (((lo - first) as usize, (hi - first) as usize), rows))
     };
 
-    while let Some(node) = queue.pop() {
-        let s = node.sphere;
-        let ci = node.cloud as usize;
+    while let Some((cloud, s)) = stack.pop() {
+        let ci = cloud as usize;
         let c = s.center;
-        let frontier = node.key;
-        if frame.is_leaf(ci, &s) {
-            // Seed steps 4–6 for every column of the band the sphere meets.
-            let Some(((cl0, cl1), rect_rows)) = band_columns(c, s.radius).zip(proj.rows_for_sphere(c, s.radius))
-            else {
-                continue;
-            };
-            // A sphere a few rows tall takes its bounding rows in every column
-            // (the chord test rejects the corners); a taller one gets the
-            // exact rows of its circle in each slice (seed step 4).
-            let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
-            let r = s.radius;
-            let r2 = r * r;
-            let q = c.length_squared() - r2;
-            let c_sun = c.dot(sun);
-            let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
-            let order = hit_order(ci, s.index);
-            for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
-                stats.spheres_tested += 1;
-                // Slice test (seed eqs. 1–3).
-                let d = slice.signed_distance(c);
-                if d.abs() >= r {
-                    continue;
-                }
-                let d2 = d * d;
-                let a = slice.forward_coordinate(c);
-                let b = c.y;
-                let i = first + cl as u32;
-                let (j0, j1) = if exact_rows {
-                    match proj.rows_for_circle(i, a, b, (r2 - d2).sqrt()) {
-                        Some(rows) => rows,
-                        None => continue,
-                    }
-                } else {
-                    rect_rows
-                };
-                let dirs = proj.column_slice_directions(i);
-                // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
-                let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-                px.open_rows(cl, j0, j1, opts.occlusion, |px, j| {
-                    if opts.occlusion && px.settle(cl, j, frontier, &mut stats) {
-                        return true;
-                    }
-                    let [cg, sg] = dirs[j as usize];
-                    // Nearest-approach distance and in-slice offset of the centre.
-                    let p = a * cg + b * sg;
-                    let e = a * sg - b * cg;
-                    let h2 = d2 + e * e;
-                    if let Some((entry, exit)) = chord(p, h2, q, r2) {
-                        stats.hits_computed += 1;
-                        let cos_sun = (entry * (cg * sun_a + sg * sun.y) - c_sun) / r;
-                        px.push(cl, j, make_hit(entry, exit, h2, r, sigma, cos_sun, order));
-                    }
-                    true
-                });
-            }
+        let key = entry_bound(&s);
+        let Some((cols, rows)) = band_rect(c, s.bound()) else {
+            continue;
+        };
+        if opts.occlusion && !covers_open_pixel(&px, cols, rows, key) {
+            // Every pixel the subtree can reach is saturated in front of it.
+            stats.subtrees_culled += 1;
             continue;
         }
-        if opts.occlusion {
-            // Drop the subtree when every pixel under its bound is final.
-            let open = band_columns(c, s.bound())
-                .zip(proj.rows_for_sphere(c, s.bound()))
-                .is_some_and(|(cols, rows)| covers_open_pixel(&mut px, cols, rows, frontier, &mut stats));
-            if !open {
-                stats.subtrees_culled += 1;
-                continue;
-            }
+        if frame.is_leaf(ci, &s) {
+            render_leaf(frame, &mut px, slices, first, cols, rows, ci, &s, sun, &mut stats);
+            continue;
         }
+        // Children nearest first: pushed farthest first onto the stack.
+        let mut kids = [(0.0f64, s); 5];
+        let mut n = 0;
         for child in frame.children(ci, &s) {
             stats.spheres_tested += 1;
             if band_meets(&edge0, &edge1, child.center, child.bound()) {
-                queue.push(Queued {
-                    key: entry_bound(&child),
-                    cloud: node.cloud,
-                    sphere: child,
-                });
+                let k = entry_bound(&child);
+                let mut at = n;
+                while at > 0 && kids[at - 1].0 < k {
+                    kids[at] = kids[at - 1];
+                    at -= 1;
+                }
+                kids[at] = (k, child);
+                n += 1;
             }
         }
+        stack.extend(kids[..n].iter().map(|&(_, child)| (cloud, child)));
     }
 
-    // Everything is found: composite what remains, in order, and leave the
-    // accumulators at their defaults for the next band.
+    // Everything is found: composite each pixel's list front to back.
     let mut rgba = vec![[0.0f32; 4]; n_pixels];
     let mut depth = vec![f32::INFINITY; n_pixels];
     for w in 0..px.touched.len() {
         let mut bits = px.touched[w];
         while bits != 0 {
-            let (cl, j) = (w / words, ((w % words) * 64) as u32 + bits.trailing_zeros());
-            let k = cl * h + j as usize;
+            let k = (w / words) * h + (w % words) * 64 + bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            px.settle(cl, j, f64::INFINITY, &mut stats);
-            (rgba[k], depth[k]) = px.acc[k].resolve();
-            px.acc[k] = PixelAccumulator::default();
+            let mut acc = PixelAccumulator::default();
+            for hit in px.hits[k].iter() {
+                stats.hits_composited += 1;
+                if acc.add(hit, &frame.scene.shading, min_t) {
+                    break;
+                }
+            }
+            px.hits[k].clear();
+            (rgba[k], depth[k]) = acc.resolve();
         }
     }
     BandImage {
@@ -435,17 +288,87 @@ fn render_band(
     }
 }
 
-/// Whether some pixel of the bounding rectangle of `s` in band columns
-/// `cl0..=cl1` and rows `j0..=j1` can still change: it is not opaque after
-/// compositing everything before `frontier`. The rectangle holds every
-/// pixel the subtree can reach, so `false` means the subtree cannot change
-/// the image.
-fn covers_open_pixel(
+/// Seed steps 4–6 for one rendered sphere over the band columns `cl0..=cl1`
+/// of its range; `rect_rows` are its bounding rows.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn render_leaf(
+    frame: &FrameSetup,
     px: &mut BandPixels,
+    slices: &[ColumnSlice],
+    first: u32,
     (cl0, cl1): (usize, usize),
-    (j0, j1): (u32, u32),
-    frontier: f64,
+    rect_rows: (u32, u32),
+    ci: usize,
+    s: &Sphere,
+    sun: glam::DVec3,
     stats: &mut RenderStats,
-) -> bool {
-    (cl0..=cl1).any(|cl| px.open_rows(cl, j0, j1, true, |px, j| px.settle(cl, j, frontier, stats)))
+) {
+    let proj = &frame.scene.projection;
+    let c = s.center;
+    let r = s.radius;
+    let r2 = r * r;
+    let q = c.length_squared() - r2;
+    let key = entry_bound(s);
+    let c_sun = c.dot(sun);
+    let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
+    let order = hit_order(ci, s.index);
+    // A sphere a few rows tall takes its bounding rows in every column (the
+    // chord test rejects the corners); a taller one gets the exact rows of its
+    // circle in each slice (seed step 4).
+    let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
+    let h = px.height;
+    for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
+        stats.spheres_tested += 1;
+        // Slice test (seed eqs. 1–3).
+        let d = slice.signed_distance(c);
+        if d.abs() >= r {
+            continue;
+        }
+        let d2 = d * d;
+        let a = slice.forward_coordinate(c);
+        let b = c.y;
+        let i = first + cl as u32;
+        let (j0, j1) = if exact_rows {
+            match proj.rows_for_circle(i, a, b, (r2 - d2).sqrt()) {
+                Some(rows) => rows,
+                None => continue,
+            }
+        } else {
+            rect_rows
+        };
+        let dirs = proj.column_slice_directions(i);
+        // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
+        let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
+        for j in j0..=j1 {
+            let saturation = px.saturation[cl * h + j as usize];
+            if key > saturation {
+                continue;
+            }
+            let [cg, sg] = dirs[j as usize];
+            // Nearest-approach distance and in-slice offset of the centre.
+            let p = a * cg + b * sg;
+            let e = a * sg - b * cg;
+            let h2 = d2 + e * e;
+            if let Some((entry, exit)) = chord(p, h2, q, r2) {
+                stats.hits_computed += 1;
+                if entry > saturation {
+                    continue;
+                }
+                let cos_sun = (entry * (cg * sun_a + sg * sun.y) - c_sun) / r;
+                px.insert(cl, j, make_hit(entry, exit, h2, r, sigma, cos_sun, order));
+            }
+        }
+    }
+}
+
+/// Whether some pixel of the bounding rectangle (band columns `cl0..=cl1`,
+/// rows `j0..=j1`) of a subtree whose entry bound is `key` can still change:
+/// its saturation depth is not in front of `key`.
+#[inline]
+fn covers_open_pixel(px: &BandPixels, (cl0, cl1): (usize, usize), (j0, j1): (u32, u32), key: f64) -> bool {
+    (cl0..=cl1).any(|cl| {
+        let col = &px.saturation[cl * px.height..(cl + 1) * px.height];
+        col[j0 as usize..=j1 as usize].iter().any(|&z| key <= z)
+    })
 }
