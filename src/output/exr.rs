@@ -1,0 +1,160 @@
+//! One EXR file per frame (SPEC section 7): channels R, G, B, A as half
+//! floats (premultiplied, scene-linear Rec.709) and Z as a 32-bit float
+//! (distance along the ray to the first sphere, infinity where none), with
+//! the standard attributes `worldToCamera`, `framesPerSecond` and
+//! `timeCode`, and the custom attributes `renderTimeMs` (f32),
+//! `frameNumber` (i32) and `cloudsliceTime` (f64, seconds).
+
+use super::{write_atomically, OutputError};
+use crate::camera::CameraPose;
+use crate::composite::FrameBuffer;
+use exr::meta::attribute::{AttributeValue, Matrix4x4, Rational, Text, TimeCode};
+use exr::prelude::{
+    f16, AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, SmallVec,
+    WritableImage as _,
+};
+use std::path::Path;
+
+/// The per-frame metadata written into the EXR header.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameMeta {
+    /// Frame number (as in the file name).
+    pub frame: u32,
+    /// Scene time of the frame, seconds.
+    pub time: f64,
+    /// Frames per second of the sequence.
+    pub fps: f64,
+    /// The camera of the frame (`worldToCamera`).
+    pub pose: CameraPose,
+    /// Time the renderer took for this frame, milliseconds.
+    pub render_ms: f64,
+}
+
+/// Name of the custom attribute holding the render time in ms (f32).
+pub const RENDER_TIME_ATTRIBUTE: &str = "renderTimeMs";
+/// Name of the custom attribute holding the frame number (i32).
+pub const FRAME_NUMBER_ATTRIBUTE: &str = "frameNumber";
+/// Name of the custom attribute holding the scene time in seconds (f64).
+pub const TIME_ATTRIBUTE: &str = "cloudsliceTime";
+
+/// `fps` as the rational OpenEXR stores: exact for whole numbers and for
+/// the NTSC rates (23.976, 29.97, 59.94 as n·1000/1001), else to 1/1000.
+pub fn fps_rational(fps: f64) -> Rational {
+    if !fps.is_finite() || fps <= 0.0 {
+        return (0, 1);
+    }
+    if (fps - fps.round()).abs() < 1e-9 {
+        return (fps.round().min(i32::MAX as f64) as i32, 1);
+    }
+    let ntsc = fps * 1001.0 / 1000.0;
+    if (ntsc - ntsc.round()).abs() < 1e-6 {
+        return ((ntsc.round() * 1000.0).min(i32::MAX as f64) as i32, 1001);
+    }
+    ((fps * 1000.0).round().min(i32::MAX as f64) as i32, 1000)
+}
+
+/// The SMPTE time code of scene time `time` at `fps`: hours (mod 24),
+/// minutes, seconds, and the frame within the second. SMPTE codes at most
+/// 30 frames a second, so above 30 fps the frame field counts frame pairs
+/// (or larger groups), as 50/60p SMPTE practice does.
+pub fn time_code(time: f64, fps: f64) -> TimeCode {
+    let t = if time.is_finite() { time.max(0.0) } else { 0.0 };
+    let whole = t.floor();
+    let secs = whole as u64;
+    let per_group = if fps > 30.0 { (fps / 30.0).ceil() } else { 1.0 };
+    let frame_in_second = if fps.is_finite() && fps > 0.0 {
+        (((t - whole) * fps + 1e-6).floor() / per_group).floor()
+    } else {
+        0.0
+    };
+    TimeCode {
+        hours: ((secs / 3600) % 24) as u8,
+        minutes: ((secs / 60) % 60) as u8,
+        seconds: (secs % 60) as u8,
+        frame: frame_in_second.clamp(0.0, 29.0) as u8,
+        drop_frame: false,
+        color_frame: false,
+        field_phase: false,
+        binary_group_flags: [false; 3],
+        binary_groups: [0; 8],
+    }
+}
+
+/// `M` (SPEC section 1) as OpenEXR's `worldToCamera`: Imath's row-vector
+/// convention (`p' = p·M`, translation in the last row) read row by row,
+/// which is glam's column-major array of the column-vector matrix.
+pub fn world_to_camera_attribute(pose: &CameraPose) -> Matrix4x4 {
+    let m = pose.world_to_camera_matrix().to_cols_array();
+    let mut out = [0f32; 16];
+    for (o, v) in out.iter_mut().zip(m) {
+        *o = v as f32;
+    }
+    out
+}
+
+/// Writes `fb` as a scan-line, ZIP-compressed EXR at `path`, atomically
+/// (see [`super`]): a failed write leaves an existing file at `path`
+/// intact. Single-threaded (`non_parallel`), as the pipeline owns the cores.
+pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), OutputError> {
+    let n = fb.width as usize * fb.height as usize;
+    let half = |c: usize| -> Vec<f16> { fb.rgba.iter().map(|p| f16::from_f32(p[c])).collect() };
+    let channels = vec![
+        AnyChannel::new("R", FlatSamples::F16(half(0))),
+        AnyChannel::new("G", FlatSamples::F16(half(1))),
+        AnyChannel::new("B", FlatSamples::F16(half(2))),
+        AnyChannel::new("A", FlatSamples::F16(half(3))),
+        AnyChannel::new("Z", FlatSamples::F32(fb.depth[..n].to_vec())),
+    ];
+    let mut attributes = LayerAttributes::default();
+    attributes.world_to_camera = Some(world_to_camera_attribute(&meta.pose));
+    attributes.frames_per_second = Some(fps_rational(meta.fps));
+    attributes.software_name = Some(Text::from("cloudslice"));
+    attributes.other.insert(
+        Text::from(RENDER_TIME_ATTRIBUTE),
+        AttributeValue::F32(meta.render_ms as f32),
+    );
+    attributes.other.insert(
+        Text::from(FRAME_NUMBER_ATTRIBUTE),
+        AttributeValue::I32(meta.frame.min(i32::MAX as u32) as i32),
+    );
+    attributes
+        .other
+        .insert(Text::from(TIME_ATTRIBUTE), AttributeValue::F64(meta.time));
+    let layer = Layer::new(
+        (fb.width as usize, fb.height as usize),
+        attributes,
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(SmallVec::from_vec(channels)),
+    );
+    let mut image = Image::from_layer(layer);
+    image.attributes.time_code = Some(time_code(meta.time, meta.fps));
+    write_atomically(
+        path,
+        |file| image.write().non_parallel().to_unbuffered(file),
+        |source| OutputError::Exr {
+            path: path.to_path_buf(),
+            source,
+        },
+    )
+}
+
+/// Whether `path` is a complete, readable EXR: its header parses and every
+/// chunk of the offset table can be read (no decompression). A missing,
+/// empty, truncated or crashed (zeroed offset table) file is incomplete.
+/// Used by `--resume` to skip frames already done.
+pub fn is_complete_exr(path: &Path) -> bool {
+    let Ok(file) = std::fs::File::open(path) else {
+        return false;
+    };
+    match file.metadata() {
+        Ok(m) if m.is_file() && m.len() > 0 => {}
+        _ => return false,
+    }
+    let check = || -> exr::error::Result<()> {
+        let reader = exr::block::read(std::io::BufReader::new(file), true)?;
+        let chunks = reader.all_chunks(true)?;
+        let _all: Vec<_> = chunks.collect::<exr::error::Result<Vec<_>>>()?;
+        Ok(())
+    };
+    check().is_ok()
+}
