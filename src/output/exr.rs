@@ -2,8 +2,15 @@
 //! floats (premultiplied, scene-linear Rec.709) and Z as a 32-bit float
 //! (distance along the ray to the first sphere, infinity where none), with
 //! the standard attributes `worldToCamera`, `framesPerSecond` and
-//! `timeCode`, and the custom attributes `renderTimeMs` (f32),
-//! `frameNumber` (i32) and `cloudsliceTime` (f64, seconds).
+//! `timeCode`, and the custom attribute `renderTimeMs` (f32). The frame
+//! number is the time code's user data (its 32 user bits hold the number,
+//! so `exrheader` shows it as `user data 0x...` in hex) and is repeated,
+//! with the scene time, in the standard `comments` text.
+//!
+//! Only one custom attribute is written on purpose: the exr crate keeps
+//! custom attributes in a `HashMap` and writes them in its (random)
+//! iteration order, so two or more would make the file bytes differ from
+//! run to run.
 
 use super::{write_atomically, OutputError};
 use crate::camera::CameraPose;
@@ -32,10 +39,6 @@ pub struct FrameMeta {
 
 /// Name of the custom attribute holding the render time in ms (f32).
 pub const RENDER_TIME_ATTRIBUTE: &str = "renderTimeMs";
-/// Name of the custom attribute holding the frame number (i32).
-pub const FRAME_NUMBER_ATTRIBUTE: &str = "frameNumber";
-/// Name of the custom attribute holding the scene time in seconds (f64).
-pub const TIME_ATTRIBUTE: &str = "cloudsliceTime";
 
 /// `fps` as the rational OpenEXR stores: exact for whole numbers and for
 /// the NTSC rates (23.976, 29.97, 59.94 as n·1000/1001), else to 1/1000.
@@ -56,8 +59,9 @@ pub fn fps_rational(fps: f64) -> Rational {
 /// The SMPTE time code of scene time `time` at `fps`: hours (mod 24),
 /// minutes, seconds, and the frame within the second. SMPTE codes at most
 /// 30 frames a second, so above 30 fps the frame field counts frame pairs
-/// (or larger groups), as 50/60p SMPTE practice does.
-pub fn time_code(time: f64, fps: f64) -> TimeCode {
+/// (or larger groups), as 50/60p SMPTE practice does. The 32 user bits
+/// (eight 4-bit binary groups, group k = bits 4k..4k+3) hold `frame`.
+pub fn time_code(time: f64, fps: f64, frame: u32) -> TimeCode {
     let t = if time.is_finite() { time.max(0.0) } else { 0.0 };
     let whole = t.floor();
     let secs = whole as u64;
@@ -76,7 +80,7 @@ pub fn time_code(time: f64, fps: f64) -> TimeCode {
         color_frame: false,
         field_phase: false,
         binary_group_flags: [false; 3],
-        binary_groups: [0; 8],
+        binary_groups: std::array::from_fn(|k| ((frame >> (4 * k)) & 0xF) as u8),
     }
 }
 
@@ -90,6 +94,14 @@ pub fn world_to_camera_attribute(pose: &CameraPose) -> Matrix4x4 {
         *o = v as f32;
     }
     out
+}
+
+/// The frame number stored in a time code's user bits (see [`time_code`]).
+pub fn frame_from_time_code(tc: &TimeCode) -> u32 {
+    tc.binary_groups
+        .iter()
+        .enumerate()
+        .fold(0, |n, (k, g)| n | (u32::from(*g & 0xF) << (4 * k)))
 }
 
 /// Writes `fb` as a scan-line, ZIP-compressed EXR at `path`, atomically
@@ -113,13 +125,9 @@ pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), 
         Text::from(RENDER_TIME_ATTRIBUTE),
         AttributeValue::F32(meta.render_ms as f32),
     );
-    attributes.other.insert(
-        Text::from(FRAME_NUMBER_ATTRIBUTE),
-        AttributeValue::I32(meta.frame.min(i32::MAX as u32) as i32),
-    );
-    attributes
-        .other
-        .insert(Text::from(TIME_ATTRIBUTE), AttributeValue::F64(meta.time));
+    attributes.comments = Some(Text::from(
+        format!("cloudslice frame {} at t = {} s", meta.frame, meta.time).as_str(),
+    ));
     let layer = Layer::new(
         (fb.width as usize, fb.height as usize),
         attributes,
@@ -127,7 +135,7 @@ pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), 
         AnyChannels::sort(SmallVec::from_vec(channels)),
     );
     let mut image = Image::from_layer(layer);
-    image.attributes.time_code = Some(time_code(meta.time, meta.fps));
+    image.attributes.time_code = Some(time_code(meta.time, meta.fps, meta.frame));
     write_atomically(
         path,
         |file| image.write().non_parallel().to_unbuffered(file),
