@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub const DEFAULT_YAML: &str = include_str!("../configs/default.yaml");
 
 /// A whole config file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// Image size.
@@ -36,23 +36,6 @@ pub struct Config {
     pub timing: TimingConfig,
     /// Streaming pipeline.
     pub pipeline: PipelineConfig,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Config {
-            image: ImageConfig::default(),
-            camera: CameraConfig::default(),
-            cloud: CloudConfig::default(),
-            extra_clouds: Vec::new(),
-            shading: ShadingConfig::default(),
-            render: RenderConfig::default(),
-            path: PathConfig::default(),
-            output: OutputConfig::default(),
-            timing: TimingConfig::default(),
-            pipeline: PipelineConfig::default(),
-        }
-    }
 }
 
 /// `image.*`.
@@ -836,9 +819,8 @@ fn expected_words(e: &str) -> String {
         "u64" => "a whole number 0..=18446744073709551615".into(),
         "usize" => "a whole number >= 0".into(),
         "a boolean" => "true or false".into(),
-        _ => e
-            .replace("struct ", "a mapping of ")
-            .replace("an array of length 3", "a list of 3 numbers [x, y, z]"),
+        _ if e.starts_with("struct ") => "a mapping of fields (`key: value` lines)".into(),
+        _ => e.replace("an array of length 3", "a list of 3 numbers [x, y, z]"),
     }
 }
 
@@ -891,6 +873,11 @@ fn deser_error(e: &serde_norway::Error, tree: &Value) -> ConfigError {
     for prefix in ["invalid type: ", "invalid value: ", "invalid length "] {
         if let Some(rest) = msg.strip_prefix(prefix) {
             if let Some((_, expected)) = rest.rsplit_once(", expected ") {
+                let path = if path == "." {
+                    "the config (top level)".to_string()
+                } else {
+                    path
+                };
                 let value = parse_path(&path)
                     .ok()
                     .and_then(|p| lookup(tree, &p).map(show_value))

@@ -12,7 +12,7 @@
 //! iteration order, so two or more would make the file bytes differ from
 //! run to run.
 
-use super::{write_atomically, OutputError};
+use super::{check_frame, write_atomically, OutputError};
 use crate::camera::CameraPose;
 use crate::composite::FrameBuffer;
 use exr::meta::attribute::{AttributeValue, Matrix4x4, Rational, Text, TimeCode};
@@ -108,26 +108,28 @@ pub fn frame_from_time_code(tc: &TimeCode) -> u32 {
 /// (see [`super`]): a failed write leaves an existing file at `path`
 /// intact. Single-threaded (`non_parallel`), as the pipeline owns the cores.
 pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), OutputError> {
-    let n = fb.width as usize * fb.height as usize;
+    check_frame(path, fb)?;
     let half = |c: usize| -> Vec<f16> { fb.rgba.iter().map(|p| f16::from_f32(p[c])).collect() };
     let channels = vec![
         AnyChannel::new("R", FlatSamples::F16(half(0))),
         AnyChannel::new("G", FlatSamples::F16(half(1))),
         AnyChannel::new("B", FlatSamples::F16(half(2))),
         AnyChannel::new("A", FlatSamples::F16(half(3))),
-        AnyChannel::new("Z", FlatSamples::F32(fb.depth[..n].to_vec())),
+        AnyChannel::new("Z", FlatSamples::F32(fb.depth.clone())),
     ];
-    let mut attributes = LayerAttributes::default();
-    attributes.world_to_camera = Some(world_to_camera_attribute(&meta.pose));
-    attributes.frames_per_second = Some(fps_rational(meta.fps));
-    attributes.software_name = Some(Text::from("cloudslice"));
+    let mut attributes = LayerAttributes {
+        world_to_camera: Some(world_to_camera_attribute(&meta.pose)),
+        frames_per_second: Some(fps_rational(meta.fps)),
+        software_name: Some(Text::from("cloudslice")),
+        comments: Some(Text::from(
+            format!("cloudslice frame {} at t = {} s", meta.frame, meta.time).as_str(),
+        )),
+        ..LayerAttributes::default()
+    };
     attributes.other.insert(
         Text::from(RENDER_TIME_ATTRIBUTE),
         AttributeValue::F32(meta.render_ms as f32),
     );
-    attributes.comments = Some(Text::from(
-        format!("cloudslice frame {} at t = {} s", meta.frame, meta.time).as_str(),
-    ));
     let layer = Layer::new(
         (fb.width as usize, fb.height as usize),
         attributes,

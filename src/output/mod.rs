@@ -33,6 +33,20 @@ pub enum OutputError {
         #[source]
         source: ::exr::error::Error,
     },
+    /// The frame's buffers do not match its size (a bug upstream).
+    #[error("cannot write `{}`: frame buffer of {width}x{height} has {rgba} colour and {depth} depth pixels", path.display())]
+    BadFrame {
+        /// The final file name.
+        path: PathBuf,
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+        /// Length of `rgba`.
+        rgba: usize,
+        /// Length of `depth`.
+        depth: usize,
+    },
     /// The PNG encoder failed.
     #[error("cannot write PNG `{}`", path.display())]
     Png {
@@ -42,6 +56,24 @@ pub enum OutputError {
         #[source]
         source: image::ImageError,
     },
+}
+
+/// Checks that the buffers of `fb` hold width × height pixels.
+pub(crate) fn check_frame(
+    path: &Path,
+    fb: &crate::composite::FrameBuffer,
+) -> Result<(), OutputError> {
+    let n = fb.width as usize * fb.height as usize;
+    if fb.rgba.len() != n || fb.depth.len() != n {
+        return Err(OutputError::BadFrame {
+            path: path.to_path_buf(),
+            width: fb.width,
+            height: fb.height,
+            rgba: fb.rgba.len(),
+            depth: fb.depth.len(),
+        });
+    }
+    Ok(())
 }
 
 /// Writes a file atomically: `write` fills a temporary file beside `path`,

@@ -1,7 +1,7 @@
 //! The sRGB preview (SPEC section 7): the frame composited over the sky
 //! colour, encoded with the sRGB transfer function, 8 bits per channel.
 
-use super::{write_atomically, OutputError};
+use super::{check_frame, write_atomically, OutputError};
 use crate::composite::FrameBuffer;
 use std::io::Write;
 use std::path::Path;
@@ -34,6 +34,7 @@ pub fn srgb_bytes(fb: &FrameBuffer, sky: [f64; 3]) -> Vec<u8> {
 /// Writes the frame composited over `sky` (linear RGB) as an 8-bit sRGB
 /// PNG, atomically (see [`super`]).
 pub fn write_png(path: &Path, fb: &FrameBuffer, sky: [f64; 3]) -> Result<(), OutputError> {
+    check_frame(path, fb)?;
     let bytes = srgb_bytes(fb, sky);
     let mut encoded = Vec::new();
     image::codecs::png::PngEncoder::new(&mut encoded)
