@@ -400,10 +400,7 @@ mod tests {
         let q = pose.world_to_camera(p);
         assert!(close(m.transform_point3(p), q));
         assert!(((p - pose.eye).length() - q.length()).abs() < 1e-9);
-        assert!(close(
-            pose.world_to_camera(pose.eye + pose.forward),
-            DVec3::Z
-        ));
+        assert!(close(pose.world_to_camera(pose.eye + pose.forward), DVec3::Z));
     }
 
     #[test]
@@ -436,9 +433,7 @@ mod tests {
     fn circle_rows_are_conservative() {
         let mut state = 12345u64;
         let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {

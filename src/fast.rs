@@ -104,13 +104,7 @@ impl PixelState {
     /// Composites the pending hits whose entry is strictly before `frontier`
     /// (every hit still to be found enters at or after it).
     #[inline]
-    fn commit_before(
-        &mut self,
-        frontier: f64,
-        shading: &Shading,
-        min_t: f64,
-        stats: &mut RenderStats,
-    ) {
+    fn commit_before(&mut self, frontier: f64, shading: &Shading, min_t: f64, stats: &mut RenderStats) {
         while self.head < self.pending.len() && self.pending[self.head].entry < frontier {
             stats.hits_composited += 1;
             let opaque = self.acc.add(&self.pending[self.head], shading, min_t);
@@ -302,10 +296,7 @@ fn render_band(
             }
             continue;
         }
-        if opts.occlusion
-            && !covers_open_pixel(
-                proj, slices, first, pixels, &s, frontier, shading, min_t, &mut stats,
-            )
+        if opts.occlusion && !covers_open_pixel(proj, slices, first, pixels, &s, frontier, shading, min_t, &mut stats)
         {
             stats.subtrees_culled += 1;
             continue;
@@ -363,8 +354,7 @@ fn covers_open_pixel(
         }
         let i = first + cl as u32;
         let rho = (r * r - d * d).sqrt();
-        let Some((j0, j1)) =
-            proj.rows_for_circle(i, slice.forward_coordinate(s.center), s.center.y, rho)
+        let Some((j0, j1)) = proj.rows_for_circle(i, slice.forward_coordinate(s.center), s.center.y, rho)
         else {
             continue;
         };

@@ -47,26 +47,15 @@ fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> 
     let mut covered = 0usize;
     for k in 0..f.rgba.len() {
         let (a, b) = (f.rgba[k], c.rgba[k]);
-        assert!(
-            (a[3] - b[3]).abs() <= 1e-4,
-            "{what}: pixel {k} alpha {} vs {}",
-            a[3],
-            b[3]
-        );
+        assert!((a[3] - b[3]).abs() <= 1e-4, "{what}: pixel {k} alpha {} vs {}", a[3], b[3]);
         for ch in 0..3 {
-            assert!(
-                (a[ch] - b[ch]).abs() <= 1e-3,
-                "{what}: pixel {k} rgb {a:?} vs {b:?}"
-            );
+            assert!((a[ch] - b[ch]).abs() <= 1e-3, "{what}: pixel {k} rgb {a:?} vs {b:?}");
         }
         let (za, zb) = (f.depth[k], c.depth[k]);
         if za.is_infinite() || zb.is_infinite() {
             assert_eq!(za, zb, "{what}: pixel {k} depth");
         } else {
-            assert!(
-                (za - zb).abs() <= 1e-3 * zb.max(1e-3),
-                "{what}: pixel {k} depth {za} vs {zb}"
-            );
+            assert!((za - zb).abs() <= 1e-3 * zb.max(1e-3), "{what}: pixel {k} depth {za} vs {zb}");
         }
         if b[3] > 0.0 {
             covered += 1;
