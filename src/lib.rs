@@ -11,11 +11,11 @@
 
 pub mod camera;
 pub mod classic;
-pub mod cli;
 pub mod composite;
-pub mod config;
 pub mod fast;
 pub mod model;
-pub mod output;
 pub mod render;
 pub mod scene;
+pub mod config;
+pub mod output;
+pub mod cli;
