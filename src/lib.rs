@@ -17,3 +17,5 @@ pub mod model;
 pub mod render;
 pub mod scene;
 pub mod config;
+pub mod output;
+pub mod cli;
