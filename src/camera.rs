@@ -508,7 +508,18 @@ mod tests {
 
     #[test]
     fn fast_floor_and_ceil() {
-        for x in [-3.5, -3.0, -0.2, 0.0, 0.7, 2.0, 1e14 + 0.5, -1e16, 1e300, f64::INFINITY] {
+        for x in [
+            -3.5,
+            -3.0,
+            -0.2,
+            0.0,
+            0.7,
+            2.0,
+            1e14 + 0.5,
+            -1e16,
+            1e300,
+            f64::INFINITY,
+        ] {
             assert_eq!(super::floor_fast(x), x.floor(), "{x}");
             assert_eq!(super::ceil_fast(x), x.ceil(), "{x}");
         }
@@ -549,7 +560,10 @@ mod tests {
         let q = pose.world_to_camera(p);
         assert!(close(m.transform_point3(p), q));
         assert!(((p - pose.eye).length() - q.length()).abs() < 1e-9);
-        assert!(close(pose.world_to_camera(pose.eye + pose.forward), DVec3::Z));
+        assert!(close(
+            pose.world_to_camera(pose.eye + pose.forward),
+            DVec3::Z
+        ));
     }
 
     #[test]
@@ -582,10 +596,15 @@ mod tests {
     fn sphere_columns_are_conservative() {
         let mut state = 99u64;
         let mut rnd = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
-        for (kind, fov) in [(ProjectionKind::Pinhole, 70.0), (ProjectionKind::Angular, 100.0)] {
+        for (kind, fov) in [
+            (ProjectionKind::Pinhole, 70.0),
+            (ProjectionKind::Angular, 100.0),
+        ] {
             let p = Projection::new(kind, 64, 8, fov, None);
             for _ in 0..5000 {
                 let c = DVec3::new((rnd() - 0.5) * 60.0, 0.0, (rnd() - 0.2) * 60.0);
@@ -606,13 +625,19 @@ mod tests {
     fn sphere_rectangle_is_conservative() {
         let mut state = 7u64;
         let mut rnd = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
             let p = Projection::new(kind, 24, 20, 80.0, None);
             for _ in 0..3000 {
-                let c = DVec3::new((rnd() - 0.5) * 50.0, (rnd() - 0.5) * 50.0, (rnd() - 0.2) * 50.0);
+                let c = DVec3::new(
+                    (rnd() - 0.5) * 50.0,
+                    (rnd() - 0.5) * 50.0,
+                    (rnd() - 0.2) * 50.0,
+                );
                 let r = rnd() * 12.0;
                 let rows = p.rows_for_sphere(c, r);
                 let cols = p.columns_for_sphere(c, r);
@@ -624,9 +649,15 @@ mod tests {
                         if (c - d * t).length() < r && (t > 0.0 || c.length() < r) {
                             let (j0, j1) = rows.expect("rows");
                             let (i0, i1) = cols.expect("cols");
-                            assert!(j0 <= j && j <= j1 && i0 <= i && i <= i1, "{kind:?} c={c} r={r} ({i},{j})");
+                            assert!(
+                                j0 <= j && j <= j1 && i0 <= i && i <= i1,
+                                "{kind:?} c={c} r={r} ({i},{j})"
+                            );
                             let ((i0, i1), (j0, j1)) = rect.expect("rect");
-                            assert!(j0 <= j && j <= j1 && i0 <= i && i <= i1, "rect {kind:?} c={c} r={r} ({i},{j})");
+                            assert!(
+                                j0 <= j && j <= j1 && i0 <= i && i <= i1,
+                                "rect {kind:?} c={c} r={r} ({i},{j})"
+                            );
                         }
                     }
                 }
@@ -639,7 +670,9 @@ mod tests {
     fn circle_rows_are_conservative() {
         let mut state = 12345u64;
         let mut rnd = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {

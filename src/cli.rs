@@ -38,6 +38,9 @@ pub enum Command {
     Spheres(SpheresArgs),
     /// Print the resolved scene (camera, medium, sphere count) as JSON.
     Scene(SceneArgs),
+    /// Measure both algorithms on the table1 scene (the seed's Table 1) or
+    /// the real-time targets, and print a table (and JSON).
+    Bench(crate::bench::BenchArgs),
 }
 
 /// The config options every command takes (SPEC: every number is a config
@@ -164,6 +167,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Frame(a) => frame(&a),
         Command::Spheres(a) => spheres(&a),
         Command::Scene(a) => scene(&a),
+        Command::Bench(a) => crate::bench::run(&a),
     }
 }
 

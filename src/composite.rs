@@ -65,7 +65,15 @@ pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
 /// distance `h2` from the ray (SPEC section 4 steps 1–4), given the chord
 /// from [`chord`], the extinction `sigma` and the sun cosine at the entry.
 #[inline]
-pub fn make_hit(entry: f64, exit: f64, h2: f64, r: f64, sigma: f64, cos_sun: f64, order: u64) -> Hit {
+pub fn make_hit(
+    entry: f64,
+    exit: f64,
+    h2: f64,
+    r: f64,
+    sigma: f64,
+    cos_sun: f64,
+    order: u64,
+) -> Hit {
     let base = (-sigma * (exit - entry)).exp();
     // Modifier f = 1 − h/r fades the sphere towards its rim.
     let f = 1.0 - h2.sqrt() / r;
@@ -107,7 +115,12 @@ impl PixelAccumulator {
     /// `Π ≤ min_transmittance` (> 0), making the pixel opaque with its colour
     /// scaled by `1 / (1 − Π)`. Returns true when the pixel became opaque.
     #[inline]
-    pub fn add(&mut self, hit: &Hit, shading: &crate::scene::Shading, min_transmittance: f64) -> bool {
+    pub fn add(
+        &mut self,
+        hit: &Hit,
+        shading: &crate::scene::Shading,
+        min_transmittance: f64,
+    ) -> bool {
         if self.depth == f64::INFINITY {
             self.depth = hit.entry;
         }

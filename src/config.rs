@@ -1029,15 +1029,19 @@ impl Config {
             ProjectionKind::Angular => x > 0.0 && x <= max,
         };
         c.float("camera.fov_x_deg", cam.fov_x_deg, allowed, in_fov);
+        // Rows are rays of one β-slice at slopes tan α: every row must look
+        // forward within its slice, so the vertical field stays below 180°
+        // for both projections (an angular image may be 360° wide, not tall).
+        let allowed_y = "allowed (0, 180)";
         match cam.fov_y_deg {
-            Some(fy) => c.float("camera.fov_y_deg", fy, allowed, in_fov),
+            Some(fy) => c.float("camera.fov_y_deg", fy, allowed_y, |x| x > 0.0 && x < 180.0),
             None if cam.projection == ProjectionKind::Angular && c.0.is_none() => {
                 let fy = cam.fov_x_deg * self.image.height as f64 / self.image.width.max(1) as f64;
-                if fy > 360.0 {
+                if fy >= 180.0 {
                     c.fail(
                         "camera.fov_y_deg",
                         format!("null (from the aspect ratio: {fy})"),
-                        "allowed (0, 360] for an angular camera; set it explicitly",
+                        "allowed (0, 180); set it explicitly",
                     );
                 }
             }

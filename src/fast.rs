@@ -238,7 +238,9 @@ fn render_band(
             continue;
         }
         if frame.is_leaf(ci, &s) {
-            render_leaf(frame, &mut px, slices, first, cols, rows, ci, &s, sun, &mut stats);
+            render_leaf(
+                frame, &mut px, slices, first, cols, rows, ci, &s, sun, &mut stats,
+            );
             continue;
         }
         // Children nearest first: pushed farthest first onto the stack.
@@ -366,7 +368,12 @@ fn render_leaf(
 /// rows `j0..=j1`) of a subtree whose entry bound is `key` can still change:
 /// its saturation depth is not in front of `key`.
 #[inline]
-fn covers_open_pixel(px: &BandPixels, (cl0, cl1): (usize, usize), (j0, j1): (u32, u32), key: f64) -> bool {
+fn covers_open_pixel(
+    px: &BandPixels,
+    (cl0, cl1): (usize, usize),
+    (j0, j1): (u32, u32),
+    key: f64,
+) -> bool {
     (cl0..=cl1).any(|cl| {
         let col = &px.saturation[cl * px.height..(cl + 1) * px.height];
         col[j0 as usize..=j1 as usize].iter().any(|&z| key <= z)

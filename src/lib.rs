@@ -9,13 +9,14 @@
 //! interface over both).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod camera;
 pub mod classic;
+pub mod cli;
 pub mod composite;
+pub mod config;
 pub mod fast;
 pub mod model;
+pub mod output;
 pub mod render;
 pub mod scene;
-pub mod config;
-pub mod output;
-pub mod cli;

@@ -175,11 +175,7 @@ impl CloudGenerator {
             let h = hash(self.spec.seed, child, 0xC41D);
             // Base direction and two unit vectors perpendicular to it.
             let (dir, e1, e2) = if j == 0 {
-                (
-                    DVec3::Y,
-                    DVec3::new(sc, 0.0, -ss),
-                    DVec3::new(ss, 0.0, sc),
-                )
+                (DVec3::Y, DVec3::new(sc, 0.0, -ss), DVec3::new(ss, 0.0, sc))
             } else {
                 // Azimuth spin + (j−1)·90°: rotate (sin, cos) by quarter turns.
                 let (sa, ca) = match j {
@@ -317,7 +313,8 @@ mod tests {
     fn deterministic_and_seed_dependent() {
         let a = CloudGenerator::new(spec()).child_offsets(17, 2, 10.0, 0.0);
         let b = CloudGenerator::new(spec()).child_offsets(17, 2, 10.0, 0.0);
-        let c = CloudGenerator::new(CloudSpec { seed: 2, ..spec() }).child_offsets(17, 2, 10.0, 0.0);
+        let c =
+            CloudGenerator::new(CloudSpec { seed: 2, ..spec() }).child_offsets(17, 2, 10.0, 0.0);
         assert_eq!(a, b);
         assert_ne!(a, c);
     }

@@ -47,15 +47,26 @@ fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> 
     let mut covered = 0usize;
     for k in 0..f.rgba.len() {
         let (a, b) = (f.rgba[k], c.rgba[k]);
-        assert!((a[3] - b[3]).abs() <= 1e-4, "{what}: pixel {k} alpha {} vs {}", a[3], b[3]);
+        assert!(
+            (a[3] - b[3]).abs() <= 1e-4,
+            "{what}: pixel {k} alpha {} vs {}",
+            a[3],
+            b[3]
+        );
         for ch in 0..3 {
-            assert!((a[ch] - b[ch]).abs() <= 1e-3, "{what}: pixel {k} rgb {a:?} vs {b:?}");
+            assert!(
+                (a[ch] - b[ch]).abs() <= 1e-3,
+                "{what}: pixel {k} rgb {a:?} vs {b:?}"
+            );
         }
         let (za, zb) = (f.depth[k], c.depth[k]);
         if za.is_infinite() || zb.is_infinite() {
             assert_eq!(za, zb, "{what}: pixel {k} depth");
         } else {
-            assert!((za - zb).abs() <= 1e-3 * zb.max(1e-3), "{what}: pixel {k} depth {za} vs {zb}");
+            assert!(
+                (za - zb).abs() <= 1e-3 * zb.max(1e-3),
+                "{what}: pixel {k} depth {za} vs {zb}"
+            );
         }
         if b[3] > 0.0 {
             covered += 1;
@@ -136,7 +147,12 @@ fn early_exit_on_and_off_and_threads() {
     for min_t in [0.0, 0.2, 0.6] {
         let s = scene(ProjectionKind::Pinhole, 96, 72, vec![cloud(5)], min_t);
         for threads in [1, 3] {
-            assert_agree(&s, table1_pose(), threads, &format!("min_t {min_t} threads {threads}"));
+            assert_agree(
+                &s,
+                table1_pose(),
+                threads,
+                &format!("min_t {min_t} threads {threads}"),
+            );
         }
     }
 }
@@ -147,7 +163,13 @@ fn several_clouds_overlapping() {
     second.center = DVec3::new(700.0, 300.0, 600.0);
     second.seed = 7;
     second.radius = 800.0;
-    let s = scene(ProjectionKind::Pinhole, 128, 96, vec![cloud(4), second], 0.2);
+    let s = scene(
+        ProjectionKind::Pinhole,
+        128,
+        96,
+        vec![cloud(4), second],
+        0.2,
+    );
     assert_agree(&s, table1_pose(), 2, "two clouds");
 }
 
@@ -177,7 +199,11 @@ fn single_sphere_closed_form() {
                 let chord = 2.0 * (one.radius * one.radius - dist * dist).sqrt();
                 let f = 1.0 - dist / one.radius;
                 let t_mod = (-sigma * chord).exp() * f + 1.0 - f;
-                assert!((a - (1.0 - t_mod)).abs() < 1e-6, "{alg:?} ({i},{j}): {a} vs {}", 1.0 - t_mod);
+                assert!(
+                    (a - (1.0 - t_mod)).abs() < 1e-6,
+                    "{alg:?} ({i},{j}): {a} vs {}",
+                    1.0 - t_mod
+                );
                 let z = fb.depth[fb.index(i, j)] as f64;
                 let entry = one.center.dot(dir) - chord / 2.0;
                 assert!((z - entry).abs() < 1e-3, "depth {z} vs {entry}");
@@ -201,7 +227,10 @@ fn single_sphere_closed_form() {
         };
         let expect = s.shading.color(cos_sun);
         for ch in 0..3 {
-            assert!((px[ch] as f64 - expect[ch]).abs() < 1e-5, "{alg:?} {px:?} vs {expect:?}");
+            assert!(
+                (px[ch] as f64 - expect[ch]).abs() < 1e-5,
+                "{alg:?} {px:?} vs {expect:?}"
+            );
         }
     }
 }

@@ -1,0 +1,537 @@
+//! `cloudslice bench`: the seed's Table 1 (SPEC section 6) re-measured, and
+//! the real-time targets of the performance work, as a table and as JSON.
+//!
+//! Every measurement renders the scene N times after one warm-up render,
+//! frame render only (no file output), and reports the median, min and max
+//! wall time, the work counters of one render and the process's peak
+//! resident memory during that measurement (the kernel's high-water mark,
+//! reset before each measurement through `/proc/self/clear_refs`).
+
+use crate::config::Config;
+use crate::fast::FastOptions;
+use crate::render::Renderer;
+use crate::scene::{Algorithm, RenderStats};
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::time::Instant;
+
+/// The seed's Table 1: (level, classic ms, ray classification ms), one core
+/// of an Intel Core 2 Duo E6600, 800×600.
+pub const PAPER_TABLE1: [(u32, f64, f64); 3] = [
+    (6, 4750.0, 1171.0),
+    (8, 9203.0, 2422.0),
+    (10, 22116.0, 8844.0),
+];
+
+/// Which set of measurements to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// The seed's Table 1: both algorithms at each level and thread count.
+    Table1,
+    /// The real-time targets (issue 4), with must/aim beside each value.
+    Realtime,
+}
+
+/// Options of `cloudslice bench`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchArgs {
+    /// Config and overrides; the bench varies `cloud.levels` and threads.
+    #[command(flatten)]
+    pub config: crate::cli::ConfigArgs,
+    /// Levels K to measure (table1 preset).
+    #[arg(long, value_delimiter = ',', default_value = "6,8,10")]
+    pub levels: Vec<u32>,
+    /// Thread counts to measure (table1 preset).
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    pub threads: Vec<usize>,
+    /// Timed runs per measurement (after one warm-up).
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
+    /// Also write the measurements as JSON to this file.
+    #[arg(long)]
+    pub json: Option<std::path::PathBuf>,
+    /// Which measurements.
+    #[arg(long, value_enum, default_value_t = Preset::Table1)]
+    pub preset: Preset,
+    /// Level-of-detail fraction of the realtime preset's LOD row.
+    #[arg(long, default_value_t = DEFAULT_LOD_FRACTION)]
+    pub lod_fraction: f64,
+}
+
+/// The LOD fraction of the realtime preset (a sphere is drawn as it is once
+/// its angular radius is under this many pixels).
+pub const DEFAULT_LOD_FRACTION: f64 = 2.0;
+
+/// One measurement: the JSON record of `--json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Measurement {
+    /// What the row measures (realtime preset), e.g. `level 8, 800x600`.
+    pub name: String,
+    /// Rendered level K.
+    pub level: u32,
+    /// Render threads.
+    pub threads: usize,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// `fast` or `classic`.
+    pub algorithm: &'static str,
+    /// Level-of-detail fraction, if on.
+    pub lod_pixel_fraction: Option<f64>,
+    /// Median wall time of the runs, ms.
+    pub median_ms: f64,
+    /// Fastest run, ms.
+    pub min_ms: f64,
+    /// Slowest run, ms.
+    pub max_ms: f64,
+    /// Timed runs.
+    pub runs: usize,
+    /// Hits composited per pixel (mean over the image).
+    pub hits_per_pixel: f64,
+    /// Ray–sphere hits computed per frame.
+    pub hits_computed: u64,
+    /// Hits that reached the compositing per frame.
+    pub hits_composited: u64,
+    /// Sphere tests per frame.
+    pub spheres_tested: u64,
+    /// Peak resident memory of the process during the measurement, MiB.
+    pub peak_rss_mib: f64,
+    /// Target to reach, ms (realtime preset).
+    pub must_ms: Option<f64>,
+    /// Target to aim at, ms (realtime preset).
+    pub aim_ms: Option<f64>,
+    /// LOD rows: mean |ΔA| against the exact image.
+    pub mean_abs_delta_alpha: Option<f64>,
+    /// LOD rows: 99th percentile of |ΔA| against the exact image.
+    pub p99_abs_delta_alpha: Option<f64>,
+}
+
+/// Peak resident set size of this process since the last reset, MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Resets the peak-RSS mark to the current RSS (Linux ≥ 4.0).
+fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// Median of a non-empty list.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// One scene to measure.
+struct Case {
+    name: String,
+    config: Config,
+    algorithm: Algorithm,
+    threads: usize,
+    must_ms: Option<f64>,
+    aim_ms: Option<f64>,
+}
+
+/// Renders `case` once for warm-up and `runs` times timed.
+fn measure(case: &Case, runs: usize) -> Result<(Measurement, crate::composite::FrameBuffer)> {
+    let cfg = &case.config;
+    cfg.validate().context("bench config")?;
+    let scene = cfg.scene();
+    let renderer = Renderer::new(case.algorithm, case.threads)?.with_fast_options(FastOptions {
+        band_width: cfg.render.band_width,
+        occlusion: true,
+    });
+    reset_peak_rss();
+    let frame = scene.frame(cfg.camera_pose(), 0.0);
+    let (mut fb, mut stats): (_, RenderStats) = renderer.render(&frame);
+    let mut times = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t0 = Instant::now();
+        (fb, stats) = renderer.render(&frame);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let pixels = (cfg.image.width as f64) * (cfg.image.height as f64);
+    let m = Measurement {
+        name: case.name.clone(),
+        level: cfg.cloud.levels,
+        threads: renderer.threads(),
+        width: cfg.image.width,
+        height: cfg.image.height,
+        algorithm: case.algorithm.name(),
+        lod_pixel_fraction: cfg.render.lod_pixel_fraction,
+        median_ms: median(times.clone()),
+        min_ms: times.iter().copied().fold(f64::INFINITY, f64::min),
+        max_ms: times.iter().copied().fold(0.0, f64::max),
+        runs,
+        hits_per_pixel: stats.hits_composited as f64 / pixels,
+        hits_computed: stats.hits_computed,
+        hits_composited: stats.hits_composited,
+        spheres_tested: stats.spheres_tested,
+        peak_rss_mib: peak_rss_mib().unwrap_or(f64::NAN),
+        must_ms: case.must_ms,
+        aim_ms: case.aim_ms,
+        mean_abs_delta_alpha: None,
+        p99_abs_delta_alpha: None,
+    };
+    Ok((m, fb))
+}
+
+/// Mean and 99th percentile of |ΔA| between two frames of one size.
+pub fn alpha_error(
+    a: &crate::composite::FrameBuffer,
+    b: &crate::composite::FrameBuffer,
+) -> (f64, f64) {
+    let mut d: Vec<f64> = a
+        .rgba
+        .iter()
+        .zip(&b.rgba)
+        .map(|(x, y)| (x[3] - y[3]).abs() as f64)
+        .collect();
+    let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
+    d.sort_by(f64::total_cmp);
+    let p99 = d
+        .get(((d.len() as f64 * 0.99) as usize).min(d.len().saturating_sub(1)))
+        .copied()
+        .unwrap_or(0.0);
+    (mean, p99)
+}
+
+/// Runs `cloudslice bench`.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    if args.runs == 0 {
+        bail!("--runs = 0: allowed 1 or more");
+    }
+    let loaded = args.config.load()?;
+    let base = loaded.config;
+    let mut results = Vec::new();
+    match args.preset {
+        Preset::Table1 => {
+            for &level in &args.levels {
+                for &threads in &args.threads {
+                    for algorithm in [Algorithm::Classic, Algorithm::Fast] {
+                        let mut config = base.clone();
+                        config.cloud.levels = level;
+                        let case = Case {
+                            name: format!("level {level}"),
+                            config,
+                            algorithm,
+                            threads,
+                            must_ms: None,
+                            aim_ms: None,
+                        };
+                        eprintln!(
+                            "measuring level {level}, {threads} thread(s), {}",
+                            algorithm.name()
+                        );
+                        results.push(measure(&case, args.runs)?.0);
+                    }
+                }
+            }
+            print_table1(&results);
+        }
+        Preset::Realtime => {
+            results = realtime(&base, args)?;
+            print_realtime(&results);
+        }
+    }
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&results)?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The realtime preset's rows (issue 4's table).
+fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
+    let with = |level: u32, w: u32, h: u32, lod: Option<f64>| {
+        let mut c = base.clone();
+        c.cloud.levels = level;
+        c.image.width = w;
+        c.image.height = h;
+        c.render.lod_pixel_fraction = lod;
+        c
+    };
+    let case = |name: &str, config: Config, algorithm, threads, must: f64, aim: f64| Case {
+        name: name.to_string(),
+        config,
+        algorithm,
+        threads,
+        must_ms: Some(must),
+        aim_ms: Some(aim),
+    };
+    let fast = Algorithm::Fast;
+    let rows = vec![
+        case(
+            "level 6, 800x600",
+            with(6, 800, 600, None),
+            fast,
+            2,
+            4.0,
+            2.0,
+        ),
+        case(
+            "level 8, 800x600",
+            with(8, 800, 600, None),
+            fast,
+            2,
+            1000.0 / 60.0,
+            8.0,
+        ),
+        case(
+            "level 8, 800x600",
+            with(8, 800, 600, None),
+            fast,
+            1,
+            33.0,
+            16.0,
+        ),
+        case(
+            "level 10 exact, 800x600",
+            with(10, 800, 600, None),
+            fast,
+            2,
+            50.0,
+            25.0,
+        ),
+        case(
+            "level 10 LOD, 800x600",
+            with(10, 800, 600, Some(args.lod_fraction)),
+            fast,
+            2,
+            1000.0 / 60.0,
+            10.0,
+        ),
+        case(
+            "level 8, 1920x1080",
+            with(8, 1920, 1080, None),
+            fast,
+            2,
+            50.0,
+            25.0,
+        ),
+    ];
+    let mut out = Vec::new();
+    let mut exact10 = None;
+    for row in rows {
+        eprintln!("measuring {}, {} thread(s)", row.name, row.threads);
+        let (mut m, fb) = measure(&row, args.runs)?;
+        if row.config.cloud.levels == 10 && row.config.render.lod_pixel_fraction.is_none() {
+            exact10 = Some(fb);
+        } else if let (Some(_), Some(exact)) = (row.config.render.lod_pixel_fraction, &exact10) {
+            let (mean, p99) = alpha_error(&fb, exact);
+            m.mean_abs_delta_alpha = Some(mean);
+            m.p99_abs_delta_alpha = Some(p99);
+        }
+        out.push(m);
+    }
+    // LOD accuracy at level 8 from twice the distance (issue 4).
+    let mut far = with(8, 800, 600, None);
+    far.camera.position = [
+        2.0 * base.camera.position[0],
+        2.0 * base.camera.position[1],
+        2.0 * base.camera.position[2],
+    ];
+    let exact_far = measure(
+        &case(
+            "level 8 exact, 2x distance",
+            far.clone(),
+            fast,
+            2,
+            f64::NAN,
+            f64::NAN,
+        ),
+        args.runs,
+    )?;
+    far.render.lod_pixel_fraction = Some(args.lod_fraction);
+    let (mut lod_far, fb) = measure(
+        &case("level 8 LOD, 2x distance", far, fast, 2, f64::NAN, f64::NAN),
+        args.runs,
+    )?;
+    let (mean, p99) = alpha_error(&fb, &exact_far.1);
+    lod_far.mean_abs_delta_alpha = Some(mean);
+    lod_far.p99_abs_delta_alpha = Some(p99);
+    let (mut a, mut b) = (exact_far.0, lod_far);
+    a.must_ms = None;
+    a.aim_ms = None;
+    b.must_ms = None;
+    b.aim_ms = None;
+    out.push(a);
+    out.push(b);
+    // Fast ÷ classic at level 8, same threads.
+    for threads in [1, 2] {
+        let classic = case(
+            "level 8 classic",
+            with(8, 800, 600, None),
+            Algorithm::Classic,
+            threads,
+            f64::NAN,
+            f64::NAN,
+        );
+        eprintln!("measuring level 8 classic, {threads} thread(s)");
+        let (mut m, _) = measure(&classic, args.runs.min(3))?;
+        m.must_ms = None;
+        m.aim_ms = None;
+        out.push(m);
+    }
+    Ok(out)
+}
+
+/// Prints the table1 preset in the shape of the seed's Table 1.
+fn print_table1(results: &[Measurement]) {
+    println!(
+        "{:>5} {:>10} {:>3} {:>8} | {:>10} {:>10} {:>10} {:>8} | {:>10} {:>8} | {:>8} {:>12} {:>12} {:>8}",
+        "level", "spheres", "thr", "algo", "median ms", "min ms", "max ms", "speed-up", "paper ms", "paper x", "hits/px", "hits", "tested", "peak MiB"
+    );
+    for m in results {
+        let paper = PAPER_TABLE1.iter().find(|p| p.0 == m.level);
+        let classic = results
+            .iter()
+            .find(|c| c.level == m.level && c.threads == m.threads && c.algorithm == "classic");
+        let speedup = classic
+            .map(|c| c.median_ms / m.median_ms)
+            .unwrap_or(f64::NAN);
+        let (paper_ms, paper_x) = match paper {
+            Some(&(_, classic_ms, fast_ms)) if m.algorithm == "fast" => (
+                format!("{fast_ms:.0}"),
+                format!("{:.1}", classic_ms / fast_ms),
+            ),
+            Some(&(_, classic_ms, _)) => (format!("{classic_ms:.0}"), "1.0".to_string()),
+            None => ("-".to_string(), "-".to_string()),
+        };
+        println!(
+            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8.1} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1}",
+            m.level,
+            5u64.pow(m.level),
+            m.threads,
+            m.algorithm,
+            m.median_ms,
+            m.min_ms,
+            m.max_ms,
+            speedup,
+            paper_ms,
+            paper_x,
+            m.hits_per_pixel,
+            m.hits_computed,
+            m.spheres_tested,
+            m.peak_rss_mib
+        );
+    }
+}
+
+/// Prints the realtime preset with must/aim beside each value.
+fn print_realtime(results: &[Measurement]) {
+    println!(
+        "{:<28} {:>3} {:>10} {:>8} {:>8} {:>6} | {:>8} {:>11} {:>11} {:>11} {:>8} | {:>9} {:>9}",
+        "scene",
+        "thr",
+        "median ms",
+        "must",
+        "aim",
+        "",
+        "hits/px",
+        "tested",
+        "computed",
+        "composited",
+        "peak MiB",
+        "mean|dA|",
+        "p99|dA|"
+    );
+    for m in results {
+        let verdict = match (m.must_ms, m.aim_ms) {
+            (Some(must), Some(aim)) if m.median_ms <= aim => {
+                format!("{:>8.1} {:>8.1} {:>6}", must, aim, "AIM")
+            }
+            (Some(must), Some(aim)) if m.median_ms <= must => {
+                format!("{:>8.1} {:>8.1} {:>6}", must, aim, "MUST")
+            }
+            (Some(must), Some(aim)) => format!("{:>8.1} {:>8.1} {:>6}", must, aim, "MISS"),
+            _ => format!("{:>8} {:>8} {:>6}", "-", "-", ""),
+        };
+        let err = |x: Option<f64>| {
+            x.map(|v| format!("{v:.5}"))
+                .unwrap_or_else(|| "-".to_string())
+        };
+        println!(
+            "{:<28} {:>3} {:>10.2} {} | {:>8.2} {:>11} {:>11} {:>11} {:>8.1} | {:>9} {:>9}",
+            format!("{} {}", m.name, m.algorithm),
+            m.threads,
+            m.median_ms,
+            verdict,
+            m.hits_per_pixel,
+            m.spheres_tested,
+            m.hits_computed,
+            m.hits_composited,
+            m.peak_rss_mib,
+            err(m.mean_abs_delta_alpha),
+            err(m.p99_abs_delta_alpha)
+        );
+    }
+    // Memory target and the fast ÷ classic ratio.
+    if let Some(m) = results
+        .iter()
+        .find(|m| m.level == 10 && m.lod_pixel_fraction.is_none())
+    {
+        let v = if m.peak_rss_mib <= 64.0 {
+            "AIM"
+        } else if m.peak_rss_mib <= 256.0 {
+            "MUST"
+        } else {
+            "MISS"
+        };
+        println!(
+            "peak memory, level 10 exact, 2 threads: {:.1} MiB (must 256, aim 64) {v}",
+            m.peak_rss_mib
+        );
+    }
+    for threads in [1, 2] {
+        let fast = results.iter().find(|m| {
+            m.level == 8
+                && m.width == 800
+                && m.algorithm == "fast"
+                && m.threads == threads
+                && m.must_ms.is_some()
+        });
+        let classic = results
+            .iter()
+            .find(|m| m.level == 8 && m.algorithm == "classic" && m.threads == threads);
+        if let (Some(f), Some(c)) = (fast, classic) {
+            let x = c.median_ms / f.median_ms;
+            let v = if x >= 30.0 {
+                "AIM"
+            } else if x >= 10.0 {
+                "MUST"
+            } else {
+                "MISS"
+            };
+            println!("fast / classic, level 8, {threads} thread(s): {x:.1}x (must 10, aim 30) {v}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    #[test]
+    fn peak_memory_is_readable() {
+        reset_peak_rss();
+        let v = peak_rss_mib().expect("VmHWM in /proc/self/status");
+        assert!(v > 0.0);
+    }
+}
