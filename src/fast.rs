@@ -62,6 +62,8 @@ struct BandScratch {
     stack: Vec<(u32, Sphere)>,
     hits: Vec<Vec<Hit>>,
     saturation: Vec<f64>,
+    product: Vec<f64>,
+    block_max: Vec<f64>,
     touched: Vec<u64>,
 }
 
@@ -76,6 +78,12 @@ struct BandPixels<'a> {
     /// Per pixel: entry of the hit at which the list saturates (infinity
     /// while it does not). Nothing entering beyond it can matter.
     saturation: &'a mut [f64],
+    /// Per pixel: `Π T'` over its list (meaningful while not saturated).
+    product: &'a mut [f64],
+    /// Per column and block of [`BLOCK`] rows: the largest saturation depth,
+    /// so that a fully saturated block is skipped in one test.
+    block_max: &'a mut [f64],
+    blocks: usize,
     /// One bit per pixel that holds hits; `words` u64 a column.
     touched: &'a mut [u64],
     height: usize,
@@ -98,21 +106,73 @@ impl BandPixels<'_> {
         while at > 0 && hit.before(&list[at - 1]) {
             at -= 1;
         }
-        list.insert(at, hit);
         if !self.occlusion || self.min_t <= 0.0 {
+            list.insert(at, hit);
             return;
         }
-        let mut t = 1.0;
-        for (n, h) in list.iter().enumerate() {
-            t *= h.transmittance;
-            if t <= self.min_t {
-                self.saturation[px] = h.entry;
-                list.truncate(n + 1);
-                return;
+        let saturated_at = if at == list.len() {
+            // Behind everything so far (the common case, front to back): the
+            // running product extends by one factor.
+            list.push(hit);
+            self.product[px] *= hit.transmittance;
+            (self.product[px] <= self.min_t).then_some(at)
+        } else {
+            list.insert(at, hit);
+            let mut t = 1.0;
+            let mut cut = None;
+            for (n, h) in list.iter().enumerate() {
+                t *= h.transmittance;
+                if t <= self.min_t {
+                    cut = Some(n);
+                    break;
+                }
             }
+            self.product[px] = t;
+            cut
+        };
+        if let Some(n) = saturated_at {
+            list.truncate(n + 1);
+            self.saturation[px] = list[n].entry;
+            // The block's largest saturation can only have fallen.
+            let b = j as usize / BLOCK;
+            let col = &self.saturation[cl * self.height..(cl + 1) * self.height];
+            let rows = &col[b * BLOCK..((b + 1) * BLOCK).min(self.height)];
+            self.block_max[cl * self.blocks + b] =
+                rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         }
     }
+
+    /// Calls `visit(row)` for the rows of `j0..=j1` in band column `cl`
+    /// whose block may hold a pixel with saturation depth at or beyond `key`
+    /// (every row when `key` is −∞), until it returns `true`. Returns whether
+    /// it was stopped.
+    #[inline]
+    fn rows_open_at(
+        &self,
+        cl: usize,
+        (j0, j1): (u32, u32),
+        key: f64,
+        mut visit: impl FnMut(u32) -> bool,
+    ) -> bool {
+        let mut j = j0;
+        while j <= j1 {
+            let b = j as usize / BLOCK;
+            let end = (((b + 1) * BLOCK) as u32 - 1).min(j1);
+            if key <= self.block_max[cl * self.blocks + b] {
+                for row in j..=end {
+                    if visit(row) {
+                        return true;
+                    }
+                }
+            }
+            j = end + 1;
+        }
+        false
+    }
 }
+
+/// Rows per block of the block maxima of saturation depth.
+const BLOCK: usize = 8;
 
 /// The rendered pixels of one band, column-major (`column * H + row`).
 struct BandImage {
@@ -199,11 +259,21 @@ fn render_band(
     }
     scratch.saturation.clear();
     scratch.saturation.resize(n_pixels, f64::INFINITY);
+    scratch.product.clear();
+    scratch.product.resize(n_pixels, 1.0);
+    let blocks = h.div_ceil(BLOCK);
+    scratch.block_max.clear();
+    scratch
+        .block_max
+        .resize(columns as usize * blocks, f64::INFINITY);
     scratch.touched.clear();
     scratch.touched.resize(columns as usize * words, 0);
     let mut px = BandPixels {
         hits: &mut scratch.hits[..n_pixels],
         saturation: &mut scratch.saturation,
+        product: &mut scratch.product,
+        block_max: &mut scratch.block_max,
+        blocks,
         touched: &mut scratch.touched,
         height: h,
         words,
@@ -329,10 +399,10 @@ fn render_leaf(
         }
         let d2 = d * d;
         let a = slice.forward_coordinate(c);
-        let b = c.y;
+        let b_coord = c.y;
         let i = first + cl as u32;
         let (j0, j1) = if exact_rows {
-            match proj.rows_for_circle(i, a, b, (r2 - d2).sqrt()) {
+            match proj.rows_for_circle(i, a, b_coord, (r2 - d2).sqrt()) {
                 Some(rows) => rows,
                 None => continue,
             }
@@ -342,24 +412,33 @@ fn render_leaf(
         let dirs = proj.column_slice_directions(i);
         // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
         let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-        for j in j0..=j1 {
-            let saturation = px.saturation[cl * h + j as usize];
-            if key > saturation {
-                continue;
-            }
-            let [cg, sg] = dirs[j as usize];
-            // Nearest-approach distance and in-slice offset of the centre.
-            let p = a * cg + b * sg;
-            let e = a * sg - b * cg;
-            let h2 = d2 + e * e;
-            if let Some((entry, exit)) = chord(p, h2, q, r2) {
-                stats.hits_computed += 1;
-                if entry > saturation {
-                    continue;
+        let visit_key = if px.occlusion { key } else { f64::NEG_INFINITY };
+        let mut j = j0;
+        while j <= j1 {
+            let b = j as usize / BLOCK;
+            let end = (((b + 1) * BLOCK) as u32 - 1).min(j1);
+            if visit_key <= px.block_max[cl * px.blocks + b] {
+                for j in j..=end {
+                    let saturation = px.saturation[cl * h + j as usize];
+                    if key > saturation {
+                        continue;
+                    }
+                    let [cg, sg] = dirs[j as usize];
+                    // Nearest-approach distance and in-slice offset of the centre.
+                    let p = a * cg + b_coord * sg;
+                    let e = a * sg - b_coord * cg;
+                    let h2 = d2 + e * e;
+                    if let Some((entry, exit)) = chord(p, h2, q, r2) {
+                        stats.hits_computed += 1;
+                        if entry > saturation {
+                            continue;
+                        }
+                        let cos_sun = (entry * (cg * sun_a + sg * sun.y) - c_sun) / r;
+                        px.insert(cl, j, make_hit(entry, exit, h2, r, sigma, cos_sun, order));
+                    }
                 }
-                let cos_sun = (entry * (cg * sun_a + sg * sun.y) - c_sun) / r;
-                px.insert(cl, j, make_hit(entry, exit, h2, r, sigma, cos_sun, order));
             }
+            j = end + 1;
         }
     }
 }
@@ -371,11 +450,11 @@ fn render_leaf(
 fn covers_open_pixel(
     px: &BandPixels,
     (cl0, cl1): (usize, usize),
-    (j0, j1): (u32, u32),
+    rows: (u32, u32),
     key: f64,
 ) -> bool {
     (cl0..=cl1).any(|cl| {
         let col = &px.saturation[cl * px.height..(cl + 1) * px.height];
-        col[j0 as usize..=j1 as usize].iter().any(|&z| key <= z)
+        px.rows_open_at(cl, rows, key, |j| key <= col[j as usize])
     })
 }
