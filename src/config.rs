@@ -660,7 +660,10 @@ pub fn parse_set(arg: &str) -> Result<(Vec<Segment>, Value), ConfigError> {
 pub fn apply_set(tree: &mut Value, segments: &[Segment], value: Value) -> Result<(), String> {
     let mut node = tree;
     for (n, seg) in segments.iter().enumerate() {
-        let here = path_string(&segments[..n]);
+        let here = match path_string(&segments[..n]) {
+            s if s.is_empty() => "the config (top level)".to_string(),
+            s => s,
+        };
         let last = n + 1 == segments.len();
         if node.is_null() {
             *node = match seg {
