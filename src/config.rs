@@ -473,6 +473,15 @@ pub struct LoadedConfig {
     pub text: String,
 }
 
+impl LoadedConfig {
+    /// The config as it was used (file, defaults and `--set` overrides
+    /// resolved) as YAML, e.g. to store beside a render's outputs.
+    pub fn effective_yaml(&self) -> String {
+        serde_norway::to_string(&self.config)
+            .unwrap_or_else(|e| format!("# cannot serialise the config: {e}\n"))
+    }
+}
+
 /// Loads a config: the file at `path` (the built-in [`DEFAULT_YAML`] when
 /// `None`), each `--set PATH=VALUE` of `sets` applied in order to the YAML
 /// tree (VALUE parsed as YAML, missing mappings created), then deserialized
@@ -1294,6 +1303,14 @@ mod tests {
     }
 
     #[test]
+    fn effective_yaml_reloads_to_the_same_config() {
+        let sets = ["cloud.levels=5", "extra_clouds[0].seed=7"].map(String::from);
+        let c = load(None, &sets).unwrap();
+        let again = parse(&c.effective_yaml(), "effective", &[]).unwrap();
+        assert_eq!(again, c.config);
+    }
+
+    #[test]
     fn set_parsing() {
         let (p, v) = parse_set("camera.position=[0,200,-300]").unwrap();
         assert_eq!(
@@ -1577,6 +1594,55 @@ mod tests {
             "\t- x",
         ] {
             let _ = parse(text, "e", &[]);
+        }
+    }
+
+    mod props {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            /// Arbitrary YAML-ish text and --set arguments give Ok or a
+            /// typed error, never a panic.
+            #[test]
+            fn parse_never_panics(
+                text in "[a-z_:\\-\\[\\]{}, 0-9.\n#&*!'\"]{0,200}",
+                set in "[a-z_.\\[\\]0-9]{0,24}=[ -~]{0,24}",
+            ) {
+                let _ = parse(&text, "prop", &[]);
+                let _ = parse(DEFAULT_YAML, "prop", &[set]);
+            }
+
+            /// Any in-range level set with --set comes back as set.
+            #[test]
+            fn set_levels_round_trip(k in 0u32..=12, r in 1.0f64..1e6) {
+                let sets = [format!("cloud.levels={k}"), format!("cloud.radius={r}")];
+                let c = parse(DEFAULT_YAML, "prop", &sets).unwrap();
+                prop_assert_eq!(c.cloud.levels, k);
+                prop_assert_eq!(c.cloud.radius, r);
+            }
+
+            /// The line scanner finds every key of a generated block config.
+            #[test]
+            fn line_lookup_finds_generated_keys(n in 1usize..6, pad in 0usize..3) {
+                let mut text = String::from("# header\n");
+                for i in 0..n {
+                    text.push_str(&format!("s{i}:\n"));
+                    for _ in 0..pad { text.push('\n'); }
+                    for j in 0..3 {
+                        text.push_str(&format!("  k{j}: {j}\n"));
+                    }
+                }
+                for i in 0..n {
+                    for j in 0..3 {
+                        let path = parse_path(&format!("s{i}.k{j}")).unwrap();
+                        let want = 2 + i * (4 + pad) + pad + 1 + j;
+                        prop_assert_eq!(find_line(&text, &path), Some(want));
+                    }
+                }
+            }
         }
     }
 }
