@@ -1311,6 +1311,22 @@ mod tests {
     }
 
     #[test]
+    fn every_shipped_config_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "yaml") {
+                let c =
+                    load(Some(&path), &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(!c.config.cloud_specs().is_empty());
+                n += 1;
+            }
+        }
+        assert!(n >= 2);
+    }
+
+    #[test]
     fn set_parsing() {
         let (p, v) = parse_set("camera.position=[0,200,-300]").unwrap();
         assert_eq!(
