@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Runs every check of cloudslice: installs what the tests need when it is
+# missing (ffmpeg/ffprobe for the video tests, openexr's exrheader for the
+# EXR reader check), then rustfmt, clippy and the whole test suite in release
+# mode (the renderer tests are heavy in debug builds).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+missing=()
+{ command -v ffmpeg >/dev/null && command -v ffprobe >/dev/null; } || missing+=(ffmpeg)
+command -v exrheader >/dev/null || missing+=(openexr)
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "installing: ${missing[*]}"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+  else
+    echo "missing: ${missing[*]} (run: sudo apt-get install ${missing[*]})" >&2
+    exit 1
+  fi
+fi
+rustup component add rustfmt clippy >/dev/null 2>&1 || true
+
+cargo fmt --check
+cargo clippy --release --all-targets -- -D warnings
+cargo test --release
