@@ -7,7 +7,12 @@ use cloudslice::config;
 use cloudslice::render::Renderer;
 use cloudslice::scene::Algorithm;
 
-fn render(sets: &[&str]) -> (cloudslice::composite::FrameBuffer, cloudslice::scene::RenderStats) {
+fn render(
+    sets: &[&str],
+) -> (
+    cloudslice::composite::FrameBuffer,
+    cloudslice::scene::RenderStats,
+) {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     let cfg = config::load(Some(std::path::Path::new("configs/table1.yaml")), &sets)
         .expect("config")
@@ -23,11 +28,20 @@ fn check(extra: &[&str], what: &str) {
     with_lod.push(&lod);
     let (approx, lod_stats) = render(&with_lod);
     let (mean, p99) = alpha_error(&approx, &exact);
-    eprintln!("{what}: mean |dA| {mean:.5}, p99 {p99:.5}; tested {} -> {}", exact_stats.spheres_tested, lod_stats.spheres_tested);
+    eprintln!(
+        "{what}: mean |dA| {mean:.5}, p99 {p99:.5}; tested {} -> {}",
+        exact_stats.spheres_tested, lod_stats.spheres_tested
+    );
     assert!(mean <= 0.01, "{what}: mean |dA| = {mean}");
     assert!(p99 <= 0.05, "{what}: p99 |dA| = {p99}");
-    assert!(lod_stats.spheres_tested < exact_stats.spheres_tested, "{what}: LOD did not cut the work");
-    assert!(approx.rgba.iter().filter(|p| p[3] > 0.0).count() > 10_000, "{what}: the cloud is there");
+    assert!(
+        lod_stats.spheres_tested < exact_stats.spheres_tested,
+        "{what}: LOD did not cut the work"
+    );
+    assert!(
+        approx.rgba.iter().filter(|p| p[3] > 0.0).count() > 10_000,
+        "{what}: the cloud is there"
+    );
 }
 
 #[test]
@@ -37,5 +51,8 @@ fn level_10_table1() {
 
 #[test]
 fn level_8_twice_the_distance() {
-    check(&["cloud.levels=8", "camera.position=[0,0,-5600]"], "level 8 at 2x");
+    check(
+        &["cloud.levels=8", "camera.position=[0,0,-5600]"],
+        "level 8 at 2x",
+    );
 }
