@@ -485,7 +485,8 @@ impl Projection {
 /// image saturate, which the callers clamp anyway; NaN stays NaN.
 #[inline]
 fn floor_fast(x: f64) -> f64 {
-    if !(x.abs() < 1e15) {
+    // Beyond 2^52 every f64 is an integer already (and NaN stays NaN).
+    if x.is_nan() || x.abs() >= 1e15 {
         return x;
     }
     let t = x as i64 as f64;
@@ -525,8 +526,6 @@ mod tests {
         }
         assert!(super::floor_fast(f64::NAN).is_nan());
     }
-
-    use super::*;
 
     fn close(a: DVec3, b: DVec3) -> bool {
         (a - b).length() < 1e-12
