@@ -1537,9 +1537,17 @@ mod tests {
             has(&e, parts);
             has(&e, &["from --set"]);
         }
-        // Angular allows up to 360.
-        let ok = ["camera.projection=angular", "camera.fov_x_deg=360"].map(String::from);
+        // Angular allows up to 360 across, and below 180 up and down.
+        let ok = [
+            "camera.projection=angular",
+            "camera.fov_x_deg=360",
+            "camera.fov_y_deg=120",
+        ]
+        .map(String::from);
         parse(DEFAULT_YAML, "d", &ok).unwrap();
+        let tall = ["camera.projection=angular", "camera.fov_x_deg=360"].map(String::from);
+        let e = parse(DEFAULT_YAML, "d", &tall).unwrap_err().to_string();
+        has(&e, &["camera.fov_y_deg", "(0, 180)"]);
         let bad = ["camera.projection=angular", "camera.fov_x_deg=361"].map(String::from);
         let e = parse(DEFAULT_YAML, "d", &bad).unwrap_err().to_string();
         has(&e, &["camera.fov_x_deg = 361", "(0, 360]"]);
