@@ -15,7 +15,7 @@ cloud:
   radius: 1000
   levels: 8
   child_scale: 0.58
-  jitter_deg: 30
+  jitter_deg: 45   # SPEC 3 says 30; 45 hides the five-direction pyramid (README)
   flatten: 0.5
   seed: 1
   visibility: 100

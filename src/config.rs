@@ -103,7 +103,9 @@ pub struct CloudConfig {
     pub levels: u32,
     /// Child radius / parent radius.
     pub child_scale: f64,
-    /// Largest random turn of a child direction, degrees.
+    /// Largest random turn of a child direction, degrees. Default 45, not
+    /// SPEC 3's 30: at 30 the five fixed directions show through as a
+    /// pyramid with a peak (see README); 45 reads as a rounded cumulus.
     pub jitter_deg: f64,
     /// Shortening of downward direction components, 0..1.
     pub flatten: f64,
@@ -124,7 +126,7 @@ impl Default for CloudConfig {
             radius: 1000.0,
             levels: 8,
             child_scale: 0.58,
-            jitter_deg: 30.0,
+            jitter_deg: 45.0,
             flatten: 0.5,
             seed: 1,
             visibility: 100.0,
