@@ -245,3 +245,28 @@ fn deterministic_across_runs_and_threads() {
         assert!(a == b && b == c, "{alg:?} differs across runs or threads");
     }
 }
+
+/// Occlusion culling changes the work, never the image: bit for bit the
+/// frame of computing and sorting every hit.
+#[test]
+fn occlusion_is_exact() {
+    use cloudslice::fast::FastOptions;
+    let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(6)], 0.2);
+    let inside = CameraPose::from_attitude(DVec3::new(50.0, 100.0, -200.0), 30.0, 5.0, 0.0);
+    for pose in [table1_pose(), inside] {
+        let frame = s.frame(pose, 0.0);
+        let mut images = Vec::new();
+        for (occlusion, band_width) in [(false, 16), (true, 16), (true, 5), (true, 160)] {
+            let r = Renderer::new(Algorithm::Fast, 2)
+                .unwrap()
+                .with_fast_options(FastOptions { band_width, occlusion });
+            let (fb, stats) = r.render(&frame);
+            images.push((fb, stats));
+        }
+        let (reference, full) = &images[0];
+        for (fb, stats) in &images[1..] {
+            assert!(fb == reference, "occlusion or band width changed the image");
+            assert!(stats.hits_computed < full.hits_computed, "occlusion saved nothing");
+        }
+    }
+}
