@@ -93,53 +93,53 @@ struct BandPixels<'a> {
 }
 
 impl BandPixels<'_> {
-    /// Adds a hit to pixel (cl, j), keeping the list sorted, and with
-    /// occlusion on cuts the list after the hit at which `Π T'` first
-    /// reaches `min_t` (exactly the product compositing will form, in the
-    /// same order).
+    /// Adds a hit to pixel (cl, j). Until the pixel saturates its list is
+    /// kept unsorted, with the product of all its `T'` (order does not
+    /// matter for whether it can saturate); once that product reaches
+    /// `min_t` the list is sorted, cut after the hit at which the sorted
+    /// prefix product first reaches `min_t` (exactly the product compositing
+    /// will form, in the same order), and from then on kept sorted.
     #[inline]
     fn insert(&mut self, cl: usize, j: u32, hit: Hit) {
         let px = cl * self.height + j as usize;
         self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
         let list = &mut self.hits[px];
-        let mut at = list.len();
-        while at > 0 && hit.before(&list[at - 1]) {
-            at -= 1;
-        }
         if !self.occlusion || self.min_t <= 0.0 {
-            list.insert(at, hit);
+            list.push(hit);
             return;
         }
-        let saturated_at = if at == list.len() {
-            // Behind everything so far (the common case, front to back): the
-            // running product extends by one factor.
+        if self.saturation[px] == f64::INFINITY {
             list.push(hit);
             self.product[px] *= hit.transmittance;
-            (self.product[px] <= self.min_t).then_some(at)
-        } else {
-            list.insert(at, hit);
-            let mut t = 1.0;
-            let mut cut = None;
-            for (n, h) in list.iter().enumerate() {
-                t *= h.transmittance;
-                if t <= self.min_t {
-                    cut = Some(n);
-                    break;
-                }
+            if self.product[px] > self.min_t {
+                return;
             }
-            self.product[px] = t;
-            cut
-        };
-        if let Some(n) = saturated_at {
-            list.truncate(n + 1);
-            self.saturation[px] = list[n].entry;
-            // The block's largest saturation can only have fallen.
-            let b = j as usize / BLOCK;
-            let col = &self.saturation[cl * self.height..(cl + 1) * self.height];
-            let rows = &col[b * BLOCK..((b + 1) * BLOCK).min(self.height)];
-            self.block_max[cl * self.blocks + b] =
-                rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            sort_hits(list);
+        } else {
+            // Saturated lists are short and sorted: insert in place.
+            let mut at = list.len();
+            while at > 0 && hit.before(&list[at - 1]) {
+                at -= 1;
+            }
+            list.insert(at, hit);
         }
+        let mut t = 1.0;
+        let Some(n) = list.iter().position(|h| {
+            t *= h.transmittance;
+            t <= self.min_t
+        }) else {
+            // Rounding in another order kept it just above: not saturated.
+            self.product[px] = t;
+            return;
+        };
+        list.truncate(n + 1);
+        self.saturation[px] = list[n].entry;
+        // The block's largest saturation can only have fallen.
+        let b = j as usize / BLOCK;
+        let col = &self.saturation[cl * self.height..(cl + 1) * self.height];
+        let rows = &col[b * BLOCK..((b + 1) * BLOCK).min(self.height)];
+        self.block_max[cl * self.blocks + b] =
+            rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     }
 
     /// Calls `visit(row)` for the rows of `j0..=j1` in band column `cl`
@@ -168,6 +168,25 @@ impl BandPixels<'_> {
             j = end + 1;
         }
         false
+    }
+}
+
+/// Sorts hits by (entry, order), the compositing order (seed step 7).
+#[inline]
+fn sort_hits(list: &mut [Hit]) {
+    if list.len() <= 16 {
+        // Insertion sort: short lists, often nearly sorted.
+        for n in 1..list.len() {
+            let hit = list[n];
+            let mut at = n;
+            while at > 0 && hit.before(&list[at - 1]) {
+                list[at] = list[at - 1];
+                at -= 1;
+            }
+            list[at] = hit;
+        }
+    } else {
+        list.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
     }
 }
 
@@ -341,6 +360,9 @@ fn render_band(
             let k = (w / words) * h + (w % words) * 64 + bits.trailing_zeros() as usize;
             bits &= bits - 1;
             let mut acc = PixelAccumulator::default();
+            if px.saturation[k] == f64::INFINITY {
+                sort_hits(&mut px.hits[k]);
+            }
             for hit in px.hits[k].iter() {
                 stats.hits_composited += 1;
                 if acc.add(hit, &frame.scene.shading, min_t) {
