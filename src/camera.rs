@@ -507,6 +507,17 @@ fn ceil_fast(x: f64) -> f64 {
 mod tests {
     use super::*;
 
+    /// A seeded uniform [0, 1) generator (64-bit LCG) for the property tests.
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     #[test]
     fn fast_floor_and_ceil() {
         for x in [
@@ -593,13 +604,7 @@ mod tests {
     /// The column range never misses a column whose slice meets the sphere.
     #[test]
     fn sphere_columns_are_conservative() {
-        let mut state = 99u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(99);
         for (kind, fov) in [
             (ProjectionKind::Pinhole, 70.0),
             (ProjectionKind::Angular, 100.0),
@@ -622,13 +627,7 @@ mod tests {
     /// The bounding rectangle holds every pixel whose ray meets the sphere.
     #[test]
     fn sphere_rectangle_is_conservative() {
-        let mut state = 7u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(7);
         for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
             let p = Projection::new(kind, 24, 20, 80.0, None);
             for _ in 0..3000 {
@@ -667,13 +666,7 @@ mod tests {
     /// The row range never misses a row whose ray meets the circle.
     #[test]
     fn circle_rows_are_conservative() {
-        let mut state = 12345u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(12345);
         for kind in [ProjectionKind::Pinhole, ProjectionKind::Angular] {
             let p = Projection::new(kind, 16, 64, 70.0, Some(120.0));
             for _ in 0..3000 {

@@ -8,19 +8,14 @@ use cloudslice::render::Renderer;
 use cloudslice::scene::{Algorithm, RenderOptions, Scene, Shading};
 use glam::DVec3;
 
+/// The default cloud at level `levels`, with the SPEC's 30° jitter.
 fn cloud(levels: u32) -> CloudSpec {
-    CloudSpec {
-        center: DVec3::ZERO,
-        radius: 1000.0,
+    cloudslice::config::CloudConfig {
         levels,
-        child_scale: 0.58,
         jitter_deg: 30.0,
-        flatten: 0.5,
-        seed: 1,
-        visibility: 100.0,
-        wind: DVec3::ZERO,
-        evolution: 0.0,
+        ..Default::default()
     }
+    .spec()
 }
 
 fn scene(kind: ProjectionKind, w: u32, h: u32, clouds: Vec<CloudSpec>, min_t: f64) -> Scene {
