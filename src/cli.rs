@@ -38,6 +38,9 @@ pub enum Command {
     Spheres(SpheresArgs),
     /// Print the resolved scene (camera, medium, sphere count) as JSON.
     Scene(SceneArgs),
+    /// Render the flight path (`path.*`) to an EXR sequence, a video and/or
+    /// PNGs, with per-frame timing against the budget (`timing.*` files).
+    Render(crate::pipeline::RenderArgs),
 }
 
 /// The config options every command takes (SPEC: every number is a config
@@ -164,6 +167,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Frame(a) => frame(&a),
         Command::Spheres(a) => spheres(&a),
         Command::Scene(a) => scene(&a),
+        Command::Render(a) => crate::pipeline::command(&a),
     }
 }
 

@@ -19,3 +19,7 @@ pub mod model;
 pub mod output;
 pub mod render;
 pub mod scene;
+pub mod frames;
+pub mod path;
+pub mod pipeline;
+pub mod timing;

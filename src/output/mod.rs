@@ -6,6 +6,8 @@
 
 pub mod exr;
 pub mod png;
+pub mod sequence;
+pub mod video;
 
 pub use self::exr::{is_complete_exr, write_exr, FrameMeta};
 pub use self::png::{srgb_encode, write_png};
