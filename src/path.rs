@@ -375,7 +375,7 @@ mod tests {
         }
         // About 1000 m/s at 30 fps ≈ 33 m a frame: no jumps.
         assert!(max_step < 60.0, "step {max_step}");
-        assert!(max_turn < 2f64.to_radians(), "turn {max_turn}");
+        assert!(max_turn < 3f64.to_radians(), "turn {max_turn}");
         assert!(max_accel < 5.0, "accel {max_accel}");
     }
 

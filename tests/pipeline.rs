@@ -1,0 +1,137 @@
+//! The pipeline as a library: frames bit-identical to single-frame renders
+//! (`Renderer::render` at the same time and pose), any subset of frames the
+//! same as the full run, and one failure reported as the root cause.
+
+use cloudslice::config::{self, Config};
+use cloudslice::fast::FastOptions;
+use cloudslice::frames::FrameRange;
+use cloudslice::output::{write_exr, FrameMeta};
+use cloudslice::path::FlightPath;
+use cloudslice::pipeline::{run, PipelineError, Progress, RunOptions};
+use cloudslice::render::Renderer;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+fn small(dir: &Path) -> Config {
+    let text = format!(
+        "image: {{ width: 48, height: 36 }}
+cloud: {{ levels: 4, wind: [15, 0, 3], evolution: 0.2 }}
+path:
+  fps: 8
+  keyframes:
+    - {{ t: 0.0, position: [0, 100, -3500], heading_deg: 0, pitch_deg: 0 }}
+    - {{ t: 0.5, position: [100, 0, -2000], heading_deg: -10, pitch_deg: 3, roll_deg: 20 }}
+    - {{ t: 1.0, position: [0, 0, -1500], look_at: [0, 0, 0] }}
+output:
+  dir: {}
+",
+        dir.display()
+    );
+    config::parse(&text, "test", &[]).unwrap()
+}
+
+fn quiet() -> RunOptions {
+    RunOptions {
+        progress: Progress::Quiet,
+        ..RunOptions::default()
+    }
+}
+
+/// EXR bytes with the render time zeroed (the only field that varies).
+fn without_render_time(path: &Path) -> Vec<u8> {
+    let mut bytes = std::fs::read(path).unwrap();
+    let key = b"renderTimeMs\0float\0";
+    let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
+    bytes[at..at + 4].fill(0);
+    bytes
+}
+
+#[test]
+fn pipeline_frames_are_bit_identical_to_single_renders() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small(&d.path().join("out"));
+    let report = run(&cfg, "small", &quiet(), &AtomicBool::new(false)).unwrap();
+    assert_eq!(report.log.frames.len(), 9);
+    let path = FlightPath::new(&cfg.path, &cfg.camera).unwrap();
+    let scene = cfg.scene();
+    for threads in [1, 2] {
+        let r = Renderer::new(cfg.render.algorithm, threads)
+            .unwrap()
+            .with_fast_options(FastOptions {
+                band_width: cfg.render.band_width,
+                ..FastOptions::default()
+            });
+        for i in 0..9u64 {
+            let (t, pose) = (path.time_of(i), path.pose_of(i));
+            let (fb, _) = r.render(&scene.frame(pose, t));
+            let single = d.path().join(format!("single-{threads}-{i}.exr"));
+            let meta = FrameMeta {
+                frame: i as u32 + 1,
+                time: t,
+                fps: 8.0,
+                pose,
+                render_ms: 0.0,
+            };
+            write_exr(&single, &fb, &meta).unwrap();
+            let piped = d.path().join(format!("out/small.{:04}.exr", i + 1));
+            assert_eq!(
+                without_render_time(&piped),
+                without_render_time(&single),
+                "frame {} on {threads} threads",
+                i + 1
+            );
+        }
+    }
+}
+
+#[test]
+fn any_subset_renders_the_same() {
+    let d = tempfile::tempdir().unwrap();
+    let full = small(&d.path().join("full"));
+    run(&full, "small", &quiet(), &AtomicBool::new(false)).unwrap();
+    let part = small(&d.path().join("part"));
+    let opts = RunOptions {
+        frames: Some(FrameRange::parse("7,3").unwrap()),
+        render_workers: 2,
+        ..quiet()
+    };
+    let report = run(&part, "small", &opts, &AtomicBool::new(false)).unwrap();
+    let frames: Vec<u64> = report.log.frames.iter().map(|f| f.frame).collect();
+    assert_eq!(frames, vec![3, 7]);
+    for n in [3, 7] {
+        let name = format!("small.{n:04}.exr");
+        assert_eq!(
+            without_render_time(&d.path().join("full").join(&name)),
+            without_render_time(&d.path().join("part").join(&name)),
+        );
+    }
+}
+
+#[test]
+fn a_failing_sink_is_the_reported_cause() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("out");
+    // Frame 4's name is taken by a folder: its write fails.
+    std::fs::create_dir_all(out.join("small.0004.exr")).unwrap();
+    let cfg = small(&out);
+    let e = run(&cfg, "small", &quiet(), &AtomicBool::new(false)).unwrap_err();
+    assert!(matches!(e, PipelineError::Output { frame: 4, .. }), "{e:?}");
+    let chain = format!("{:#}", anyhow::Error::from(e));
+    assert!(chain.contains("frame 4") && chain.contains("small.0004.exr"), "{chain}");
+    assert!(!chain.contains("channel"), "{chain}");
+    // Frames before the failure are complete; the timing report was written.
+    for n in 1..=3 {
+        assert!(cloudslice::output::is_complete_exr(&out.join(format!("small.{n:04}.exr"))));
+    }
+    assert!(out.join("timing.json").exists());
+}
+
+#[test]
+fn interrupt_before_start_writes_nothing_but_the_report() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("out");
+    let cfg = small(&out);
+    let e = run(&cfg, "small", &quiet(), &AtomicBool::new(true)).unwrap_err();
+    assert!(matches!(e, PipelineError::Interrupted { written: 0, planned: 9, .. }), "{e:?}");
+    assert!(out.join("timing.csv").exists());
+}

@@ -1,0 +1,569 @@
+//! `cloudslice render` through the real binary on small configs: the EXR
+//! sequence, the video (checked with ffprobe), the timing files, frame
+//! ranges, resume after SIGKILL, Ctrl-C, and the bad paths (bad keyframes,
+//! unwritable folder, missing or dying ffmpeg), each a clear message naming
+//! the cause.
+//!
+//! Tests that need ffmpeg/ffprobe fail (they do not skip) when those are
+//! missing: `scripts/test.sh` installs them.
+
+use cloudslice::output::is_complete_exr;
+use exr::prelude::{AttributeValue, FlatSamples, Text};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_cloudslice");
+
+/// A small flight: 64×48, level 4, 10 frames at 10 fps.
+fn small_config(dir: &Path, extra: &str) -> PathBuf {
+    let text = format!(
+        "image: {{ width: 64, height: 48 }}
+cloud: {{ levels: 4, wind: [20, 0, 0], evolution: 0.1 }}
+render: {{ threads: 2 }}
+path:
+  fps: 10
+  keyframes:
+    - {{ t: 0.0, position: [0, 100, -4000], heading_deg: 0, pitch_deg: 0 }}
+    - {{ t: 0.5, position: [50, 100, -2500], heading_deg: 5, pitch_deg: -2, roll_deg: 5 }}
+    - {{ t: 0.9, position: [0, 50, -1800], look_at: [0, 0, 0] }}
+output:
+  dir: {}
+{extra}",
+        dir.join("out").display()
+    );
+    let p = dir.join("small.yaml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn render(config: &Path, args: &[&str]) -> Output {
+    Command::new(BIN)
+        .arg("render")
+        .arg(config)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run cloudslice")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn ok(o: &Output) -> (String, String) {
+    let (out, err) = text(o);
+    assert!(o.status.success(), "render failed ({:?}):\n{out}\n{err}", o.status);
+    (out, err)
+}
+
+fn exr_files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".exr"))
+        .collect();
+    v.sort();
+    v
+}
+
+fn names(stem: &str, frames: impl IntoIterator<Item = u64>) -> Vec<String> {
+    frames.into_iter().map(|f| format!("{stem}.{f:04}.exr")).collect()
+}
+
+/// The file with its `renderTimeMs` value (the only field that varies
+/// between runs) zeroed.
+fn without_render_time(path: &Path) -> Vec<u8> {
+    let mut bytes = std::fs::read(path).unwrap();
+    let key = b"renderTimeMs\0float\0";
+    let at = bytes
+        .windows(key.len())
+        .position(|w| w == key)
+        .expect("renderTimeMs attribute")
+        + key.len()
+        + 4;
+    bytes[at..at + 4].fill(0);
+    bytes
+}
+
+fn ffprobe(path: &Path) -> String {
+    let o = Command::new("ffprobe")
+        .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_streams"])
+        .arg(path)
+        .output()
+        .expect("ffprobe is needed for this test: apt-get install ffmpeg");
+    assert!(o.status.success(), "ffprobe failed on {}: {}", path.display(), String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn probe_field(probe: &str, key: &str) -> String {
+    probe
+        .lines()
+        .find_map(|l| l.strip_prefix(&format!("{key}=")))
+        .unwrap_or_else(|| panic!("ffprobe has no {key}:\n{probe}"))
+        .to_string()
+}
+
+fn assert_ffmpeg() {
+    let ok = Command::new("ffmpeg").arg("-version").stdout(Stdio::null()).status();
+    assert!(
+        ok.is_ok_and(|s| s.success()),
+        "ffmpeg is needed for this test: apt-get install ffmpeg"
+    );
+}
+
+/// CSV rows as (header, rows of cells).
+fn csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let t = std::fs::read_to_string(path).unwrap();
+    let mut lines = t.lines();
+    let header = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines.map(|l| l.split(',').map(String::from).collect()).collect();
+    (header, rows)
+}
+
+fn column(header: &[String], rows: &[Vec<String>], name: &str) -> Vec<f64> {
+    let i = header.iter().position(|h| h == name).unwrap();
+    rows.iter().map(|r| r[i].parse::<f64>().unwrap()).collect()
+}
+
+#[test]
+fn exr_sequence_video_and_timing() {
+    assert_ffmpeg();
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  video: flight.mp4\n");
+    let (stdout, _) = ok(&render(&cfg, &[]));
+    assert!(stdout.contains("timing: 10 frames"), "{stdout}");
+    assert!(stdout.contains("p99"), "{stdout}");
+    let out = d.path().join("out");
+    assert_eq!(exr_files(&out), names("small", 1..=10));
+
+    // Every EXR readable, with SPEC section 7's channels and attributes.
+    for (k, name) in exr_files(&out).iter().enumerate() {
+        let p = out.join(name);
+        assert!(is_complete_exr(&p));
+        let img = exr::prelude::read_first_flat_layer_from_file(&p).unwrap();
+        let layer = &img.layer_data;
+        assert_eq!((layer.size.0, layer.size.1), (64, 48));
+        let ch: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
+        assert_eq!(ch, ["A", "B", "G", "R", "Z"]);
+        for c in &layer.channel_data.list {
+            match (c.name.to_string().as_str(), &c.sample_data) {
+                ("Z", FlatSamples::F32(_)) => {}
+                (_, FlatSamples::F16(_)) => {}
+                (n, s) => panic!("{name}: channel {n} is {s:?}"),
+            }
+        }
+        let a = &layer.attributes;
+        assert!(a.world_to_camera.is_some(), "{name}: worldToCamera");
+        assert_eq!(a.frames_per_second, Some((10, 1)), "{name}");
+        let tc = img.attributes.time_code.expect("timeCode");
+        assert_eq!(cloudslice::output::exr::frame_from_time_code(&tc), k as u32 + 1);
+        assert!(matches!(a.other.get(&Text::from("renderTimeMs")), Some(AttributeValue::F32(ms)) if *ms > 0.0));
+    }
+
+    // The video: ffprobe's frame count, size, codec, pixel format, colour tags.
+    let video = out.join("flight.mp4");
+    let probe = ffprobe(&video);
+    assert_eq!(probe_field(&probe, "nb_read_frames"), "10");
+    assert_eq!(probe_field(&probe, "width"), "64");
+    assert_eq!(probe_field(&probe, "height"), "48");
+    assert_eq!(probe_field(&probe, "codec_name"), "h264");
+    assert_eq!(probe_field(&probe, "pix_fmt"), "yuv420p");
+    assert_eq!(probe_field(&probe, "color_primaries"), "bt709");
+    assert_eq!(probe_field(&probe, "color_transfer"), "bt709");
+    assert_eq!(probe_field(&probe, "color_space"), "bt709");
+    assert_eq!(probe_field(&probe, "color_range"), "tv");
+    assert!(!out.join(".flight.partial.mp4").exists());
+
+    // timing.csv: a row a frame; timing.json agrees with it.
+    let (h, rows) = csv(&out.join("timing.csv"));
+    assert_eq!(rows.len(), 10);
+    for col in ["frame", "render_ms", "exr_ms", "video_ms", "frame_ms", "latency_ms", "over_budget"] {
+        assert!(h.iter().any(|c| c == col), "timing.csv lacks {col}: {h:?}");
+    }
+    assert_eq!(column(&h, &rows, "frame"), (1..=10).map(|x| x as f64).collect::<Vec<_>>());
+    let frame_ms = column(&h, &rows, "frame_ms");
+    let render_ms = column(&h, &rows, "render_ms");
+    let exr_ms = column(&h, &rows, "exr_ms");
+    let video_ms = column(&h, &rows, "video_ms");
+    for k in 0..10 {
+        assert!((frame_ms[k] - (render_ms[k] + exr_ms[k] + video_ms[k])).abs() < 1e-5);
+    }
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    let num = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("timing.json {k}: {j}"));
+    assert_eq!(num("frames"), 10.0);
+    let mean = frame_ms.iter().sum::<f64>() / 10.0;
+    assert!((num("mean") - mean).abs() < 1e-3, "mean {} vs {mean}", num("mean"));
+    let mut sorted = frame_ms.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert!((num("max") - sorted[9]).abs() < 1e-3);
+    assert!((num("p50") - sorted[4]).abs() < 1e-3, "p50 (nearest rank)");
+    assert!((num("p95") - sorted[9]).abs() < 1e-3);
+    let budget = num("budget_ms");
+    let over = frame_ms.iter().filter(|&&x| x > budget).count() as f64;
+    assert_eq!(num("frames_over_budget"), over);
+    assert!((num("over_budget_share") - over / 10.0).abs() < 1e-9);
+    assert_eq!(
+        column(&h, &rows, "over_budget").iter().sum::<f64>(),
+        over,
+        "over_budget column"
+    );
+    assert!(num("sustained_fps") > 0.0);
+    assert!(num("longest_overrun_run") <= over);
+    let png = std::fs::read(out.join("timing.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn frame_ranges_select_frames_and_bad_ones_fail() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "");
+    ok(&render(&cfg, &["--frames", "2-8:3,10", "--quiet"]));
+    let out = d.path().join("out");
+    assert_eq!(exr_files(&out), names("small", [2, 5, 8, 10]));
+    let (h, rows) = csv(&out.join("timing.csv"));
+    assert_eq!(column(&h, &rows, "frame"), vec![2.0, 5.0, 8.0, 10.0]);
+    // Beyond the last keyframe the camera holds (the cloud still moves).
+    ok(&render(&cfg, &["--frames", "12", "--quiet"]));
+    assert!(out.join("small.0012.exr").exists());
+    for bad in ["5-1", "1-", "a", "1-10:0"] {
+        let o = render(&cfg, &["--frames", bad]);
+        let (_, err) = text(&o);
+        assert!(!o.status.success(), "{bad} accepted");
+        assert!(err.contains("bad frame range") && err.contains(bad), "{bad}: {err}");
+        assert_eq!(err.lines().filter(|l| l.starts_with("error")).count(), 1, "{err}");
+    }
+    // Frame 0 is before output.start_number (1).
+    let (_, err) = text(&render(&cfg, &["--frames", "0-3"]));
+    assert!(err.contains("before output.start_number"), "{err}");
+}
+
+#[test]
+fn quiet_prints_nothing_and_png_sequence() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  png: true\n  exr: false\n");
+    let (out, err) = ok(&render(&cfg, &["--quiet", "--frames", "1-3"]));
+    assert!(out.is_empty(), "{out}");
+    assert!(err.is_empty(), "{err}");
+    let dir = d.path().join("out");
+    for f in 1..=3 {
+        let p = dir.join(format!("small.{f:04}.png"));
+        let img = image::open(&p).unwrap();
+        assert_eq!((img.width(), img.height()), (64, 48));
+    }
+    assert!(exr_files(&dir).is_empty());
+}
+
+#[test]
+fn pipeline_frames_match_single_frame_command() {
+    // A static camera (no keyframes): frame n of the pipeline is
+    // `cloudslice frame --time (n − 1)/fps`, pixel for pixel and byte for byte
+    // (but the render time).
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("static.yaml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "image: {{ width: 64, height: 48 }}\ncloud: {{ levels: 4, wind: [30, 5, 0], evolution: 0.3 }}\ncamera: {{ position: [0, 0, -2500] }}\npath: {{ fps: 4 }}\noutput: {{ dir: {} }}\n",
+            d.path().join("out").display()
+        ),
+    )
+    .unwrap();
+    ok(&render(&cfg, &["--frames", "1-4", "--quiet"]));
+    for n in 1..=4u64 {
+        let single = d.path().join(format!("single{n}.exr"));
+        let t = format!("{}", (n - 1) as f64 / 4.0);
+        let o = Command::new(BIN)
+            .args(["frame"])
+            .arg(&cfg)
+            .args(["--time", &t, "-o"])
+            .arg(&single)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let piped = d.path().join("out").join(format!("static.{n:04}.exr"));
+        assert_eq!(without_render_time(&piped), without_render_time(&single), "frame {n}");
+    }
+}
+
+#[test]
+fn one_thread_gives_the_same_frames() {
+    let d1 = tempfile::tempdir().unwrap();
+    let d2 = tempfile::tempdir().unwrap();
+    let c1 = small_config(d1.path(), "");
+    let c2 = small_config(d2.path(), "");
+    ok(&render(&c1, &["--threads", "1", "--quiet", "--frames", "1-10:2"]));
+    ok(&render(&c2, &["--threads", "2", "--quiet", "--frames", "1-10:2", "--render-workers", "2"]));
+    for f in [1, 3, 5, 7, 9] {
+        let n = format!("small.{f:04}.exr");
+        assert_eq!(
+            without_render_time(&d1.path().join("out").join(&n)),
+            without_render_time(&d2.path().join("out").join(&n)),
+            "{n}"
+        );
+    }
+}
+
+/// A flight long enough to interrupt: 40 frames at 160×120, level 5.
+fn slow_config(dir: &Path, extra: &str) -> PathBuf {
+    let text = format!(
+        "image: {{ width: 160, height: 120 }}
+cloud: {{ levels: 6 }}
+render: {{ threads: 1 }}
+path:
+  fps: 10
+  keyframes:
+    - {{ t: 0.0, position: [0, 0, -3000], heading_deg: 0, pitch_deg: 0 }}
+    - {{ t: 3.9, position: [0, 0, -1500], heading_deg: 10, pitch_deg: 0 }}
+pipeline: {{ channel_capacity: 2 }}
+output:
+  dir: {}
+{extra}",
+        dir.join("out").display()
+    );
+    let p = dir.join("slow.yaml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn wait_for_frames(dir: &Path, n: usize, child: &mut std::process::Child) {
+    let start = Instant::now();
+    loop {
+        if dir.exists() && exr_files(dir).len() >= n {
+            return;
+        }
+        if let Ok(Some(s)) = child.try_wait() {
+            panic!("render ended ({s}) before {n} frames were written");
+        }
+        assert!(start.elapsed() < Duration::from_secs(120), "no frames after 120 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn sigkill_midway_then_resume_gives_the_same_bytes() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = slow_config(d.path(), "");
+    let out = d.path().join("out");
+    let mut child = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .arg("--quiet")
+        .spawn()
+        .unwrap();
+    wait_for_frames(&out, 3, &mut child);
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let partial = exr_files(&out);
+    assert!(partial.len() < 40, "the run finished before it was killed");
+    // No incomplete file under a frame name, and no stray temporary files.
+    for n in &partial {
+        assert!(is_complete_exr(&out.join(n)), "{n} is incomplete");
+    }
+    let others: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.ends_with(".exr"))
+        .collect();
+    assert!(others.iter().all(|n| n.starts_with("timing.")), "{others:?}");
+
+    let (stdout, _) = ok(&render(&cfg, &["--resume"]));
+    assert!(stdout.contains(&format!("resumed: {} frames", partial.len())), "{stdout}");
+    assert_eq!(exr_files(&out), names("slow", 1..=40));
+    let (_, rows) = csv(&out.join("timing.csv"));
+    assert_eq!(rows.len(), 40 - partial.len(), "timing of the frames rendered now");
+
+    // An uninterrupted run gives the same bytes (but the render time).
+    let d2 = tempfile::tempdir().unwrap();
+    let cfg2 = slow_config(d2.path(), "");
+    ok(&render(&cfg2, &["--quiet"]));
+    for n in names("slow", 1..=40) {
+        assert_eq!(
+            without_render_time(&out.join(&n)),
+            without_render_time(&d2.path().join("out").join(&n)),
+            "{n}"
+        );
+    }
+}
+
+#[test]
+fn sigint_during_exr_and_video_leaves_a_playable_video() {
+    assert_ffmpeg();
+    let d = tempfile::tempdir().unwrap();
+    let cfg = slow_config(d.path(), "  video: flight.mkv\n");
+    let out = d.path().join("out");
+    let mut child = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_frames(&out, 4, &mut child);
+    let pid = child.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let o = child.wait_with_output().unwrap();
+    let (stdout, stderr) = text(&o);
+    assert!(!o.status.success(), "an interrupted run must exit non-zero");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert!(stdout.contains("timing:"), "summary printed: {stdout}");
+    let written = exr_files(&out);
+    assert!(written.len() < 40, "finished before the signal");
+    for n in &written {
+        assert!(is_complete_exr(&out.join(n)), "{n}");
+    }
+    // ffmpeg got no SIGINT; it wrote its trailer and the video is playable,
+    // with one frame per frame written.
+    let video = out.join("flight.mkv");
+    let probe = ffprobe(&video);
+    assert_eq!(probe_field(&probe, "nb_read_frames"), written.len().to_string());
+    let (_, rows) = csv(&out.join("timing.csv"));
+    assert_eq!(rows.len(), written.len());
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    assert_eq!(j["interrupted"], serde_json::Value::Bool(true));
+}
+
+#[test]
+fn missing_ffmpeg_is_one_line_and_other_outputs_are_written() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  video: flight.mp4\n");
+    let o = render(&cfg, &["--ffmpeg", "/nonexistent/bin/ffmpeg", "--frames", "1-3"]);
+    let (_, err) = ok(&o);
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains("ffmpeg")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].starts_with("warning: ffmpeg not found"), "{err}");
+    assert!(lines[0].contains("apt-get install ffmpeg"), "{err}");
+    assert_eq!(exr_files(&d.path().join("out")), names("small", 1..=3));
+    assert!(!d.path().join("out/flight.mp4").exists());
+    // Not on PATH either.
+    let o = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .args(["--frames", "1", "--quiet"])
+        .env("PATH", d.path())
+        .output()
+        .unwrap();
+    let (_, err) = ok(&o);
+    assert!(err.contains("no `ffmpeg` on PATH") && err.contains("apt-get install ffmpeg"), "{err}");
+}
+
+#[test]
+fn ffmpeg_dying_mid_run_is_reported_and_exrs_are_kept() {
+    let d = tempfile::tempdir().unwrap();
+    let fake = d.path().join("fake-ffmpeg");
+    // Reads one frame and a bit, then fails like a broken encoder would.
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\nhead -c 12000 >/dev/null\necho 'fake ffmpeg: encoder exploded' >&2\nexit 1\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    // An old good video must survive the failed run.
+    std::fs::create_dir_all(d.path().join("out")).unwrap();
+    std::fs::write(d.path().join("out/flight.mp4"), b"previous good video").unwrap();
+    let cfg = small_config(d.path(), "  video: flight.mp4\n");
+    let o = render(&cfg, &["--ffmpeg", fake.to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("ffmpeg exited with status 1"), "{err}");
+    assert!(err.contains("fake ffmpeg: encoder exploded"), "{err}");
+    assert!(!err.to_lowercase().contains("broken pipe"), "{err}");
+    let out = d.path().join("out");
+    assert_eq!(exr_files(&out), names("small", 1..=10), "EXR sequence finished");
+    assert_eq!(std::fs::read(out.join("flight.mp4")).unwrap(), b"previous good video");
+    assert!(!out.join(".flight.partial.mp4").exists());
+}
+
+#[test]
+fn bad_keyframes_are_named() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "");
+    let o = render(&cfg, &["--set", "path.keyframes[1].t=0.0"]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("path.keyframes[1].t") && err.contains("increasing"), "{err}");
+    for (set, field) in [
+        ("path.keyframes[0].position=[0, .nan, 0]", "path.keyframes[0].position"),
+        ("path.keyframes[1].heading_deg=.inf", "path.keyframes[1].heading_deg"),
+        ("path.fps=.nan", "path.fps"),
+    ] {
+        let o = render(&cfg, &["--set", set]);
+        let (_, err) = text(&o);
+        assert!(!o.status.success(), "{set}");
+        assert!(err.contains(field), "{set}: {err}");
+    }
+    assert!(!d.path().join("out").exists(), "nothing rendered");
+}
+
+#[test]
+fn unwritable_output_folder_fails_before_frame_one() {
+    let d = tempfile::tempdir().unwrap();
+    let file = d.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let cfg = small_config(d.path(), "");
+    let started = Instant::now();
+    let o = render(
+        &cfg,
+        &["--set", &format!("output.dir={}", file.join("sub").display())],
+    );
+    let (out, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("cannot be written (checked before frame 1)"), "{err}");
+    assert!(err.contains("a-file/sub"), "{err}");
+    assert!(!out.contains("timing:"), "no frame rendered: {out}");
+    assert!(started.elapsed() < Duration::from_secs(10));
+
+    // A read-only mount, where root may mount (else say so and skip this part).
+    let ro = d.path().join("ro");
+    std::fs::create_dir(&ro).unwrap();
+    let bind = Command::new("mount").args(["--bind"]).arg(&ro).arg(&ro).status();
+    if !bind.is_ok_and(|s| s.success()) {
+        eprintln!("skipped: read-only bind mount not allowed here");
+        return;
+    }
+    let remount = Command::new("mount").args(["-o", "remount,bind,ro"]).arg(&ro).status();
+    if remount.is_ok_and(|s| s.success()) {
+        let o = render(&cfg, &["--set", &format!("output.dir={}", ro.display())]);
+        let (_, err) = text(&o);
+        assert!(!o.status.success());
+        assert!(err.contains("cannot be written (checked before frame 1)") && err.contains("Read-only"), "{err}");
+    } else {
+        eprintln!("skipped: read-only remount not allowed here");
+    }
+    let _ = Command::new("umount").arg(&ro).status();
+}
+
+#[test]
+fn realtime_modes_report_lateness_and_drops() {
+    let d = tempfile::tempdir().unwrap();
+    // 500 fps: far faster than this scene renders on one thread.
+    let cfg = slow_config(d.path(), "");
+    let o = render(&cfg, &["--realtime=drop", "--set", "path.fps=500", "--frames", "1-60"]);
+    let (stdout, _) = ok(&o);
+    assert!(stdout.contains("real time (Drop)"), "{stdout}");
+    let out = d.path().join("out");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
+    let dropped = j["dropped_frames"].as_array().unwrap().len();
+    let frames = j["frames"].as_u64().unwrap() as usize;
+    assert!(dropped > 0, "{j}");
+    assert_eq!(frames + dropped, 60, "{j}");
+    assert!(j["lateness_ms"]["max"].as_f64().is_some(), "{j}");
+    assert_eq!(exr_files(&out).len(), frames);
+
+    let d = tempfile::tempdir().unwrap();
+    let cfg = slow_config(d.path(), "");
+    let (stdout, _) = ok(&render(&cfg, &["--realtime", "--set", "path.fps=500", "--frames", "1-20"]));
+    assert!(stdout.contains("real time (Clock)"), "{stdout}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.path().join("out/timing.json")).unwrap()).unwrap();
+    assert_eq!(j["frames"].as_u64(), Some(20));
+    assert!(j["late_frames"].as_u64().unwrap() > 0, "{j}");
+    assert_eq!(j["dropped_frames"].as_array().unwrap().len(), 0);
+}
