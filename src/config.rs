@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub const DEFAULT_YAML: &str = include_str!("../configs/default.yaml");
 
 /// A whole config file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// Image size.
@@ -36,23 +36,6 @@ pub struct Config {
     pub timing: TimingConfig,
     /// Streaming pipeline.
     pub pipeline: PipelineConfig,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Config {
-            image: ImageConfig::default(),
-            camera: CameraConfig::default(),
-            cloud: CloudConfig::default(),
-            extra_clouds: Vec::new(),
-            shading: ShadingConfig::default(),
-            render: RenderConfig::default(),
-            path: PathConfig::default(),
-            output: OutputConfig::default(),
-            timing: TimingConfig::default(),
-            pipeline: PipelineConfig::default(),
-        }
-    }
 }
 
 /// `image.*`.
@@ -490,6 +473,15 @@ pub struct LoadedConfig {
     pub text: String,
 }
 
+impl LoadedConfig {
+    /// The config as it was used (file, defaults and `--set` overrides
+    /// resolved) as YAML, e.g. to store beside a render's outputs.
+    pub fn effective_yaml(&self) -> String {
+        serde_norway::to_string(&self.config)
+            .unwrap_or_else(|e| format!("# cannot serialise the config: {e}\n"))
+    }
+}
+
 /// Loads a config: the file at `path` (the built-in [`DEFAULT_YAML`] when
 /// `None`), each `--set PATH=VALUE` of `sets` applied in order to the YAML
 /// tree (VALUE parsed as YAML, missing mappings created), then deserialized
@@ -677,7 +669,10 @@ pub fn parse_set(arg: &str) -> Result<(Vec<Segment>, Value), ConfigError> {
 pub fn apply_set(tree: &mut Value, segments: &[Segment], value: Value) -> Result<(), String> {
     let mut node = tree;
     for (n, seg) in segments.iter().enumerate() {
-        let here = path_string(&segments[..n]);
+        let here = match path_string(&segments[..n]) {
+            s if s.is_empty() => "the config (top level)".to_string(),
+            s => s,
+        };
         let last = n + 1 == segments.len();
         if node.is_null() {
             *node = match seg {
@@ -836,9 +831,8 @@ fn expected_words(e: &str) -> String {
         "u64" => "a whole number 0..=18446744073709551615".into(),
         "usize" => "a whole number >= 0".into(),
         "a boolean" => "true or false".into(),
-        _ => e
-            .replace("struct ", "a mapping of ")
-            .replace("an array of length 3", "a list of 3 numbers [x, y, z]"),
+        _ if e.starts_with("struct ") => "a mapping of fields (`key: value` lines)".into(),
+        _ => e.replace("an array of length 3", "a list of 3 numbers [x, y, z]"),
     }
 }
 
@@ -891,6 +885,11 @@ fn deser_error(e: &serde_norway::Error, tree: &Value) -> ConfigError {
     for prefix in ["invalid type: ", "invalid value: ", "invalid length "] {
         if let Some(rest) = msg.strip_prefix(prefix) {
             if let Some((_, expected)) = rest.rsplit_once(", expected ") {
+                let path = if path == "." {
+                    "the config (top level)".to_string()
+                } else {
+                    path
+                };
                 let value = parse_path(&path)
                     .ok()
                     .and_then(|p| lookup(tree, &p).map(show_value))
@@ -1304,6 +1303,30 @@ mod tests {
     }
 
     #[test]
+    fn effective_yaml_reloads_to_the_same_config() {
+        let sets = ["cloud.levels=5", "extra_clouds[0].seed=7"].map(String::from);
+        let c = load(None, &sets).unwrap();
+        let again = parse(&c.effective_yaml(), "effective", &[]).unwrap();
+        assert_eq!(again, c.config);
+    }
+
+    #[test]
+    fn every_shipped_config_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "yaml") {
+                let c =
+                    load(Some(&path), &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(!c.config.cloud_specs().is_empty());
+                n += 1;
+            }
+        }
+        assert!(n >= 2);
+    }
+
+    #[test]
     fn set_parsing() {
         let (p, v) = parse_set("camera.position=[0,200,-300]").unwrap();
         assert_eq!(
@@ -1587,6 +1610,55 @@ mod tests {
             "\t- x",
         ] {
             let _ = parse(text, "e", &[]);
+        }
+    }
+
+    mod props {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+            /// Arbitrary YAML-ish text and --set arguments give Ok or a
+            /// typed error, never a panic.
+            #[test]
+            fn parse_never_panics(
+                text in "[a-z_:\\-\\[\\]{}, 0-9.\n#&*!'\"]{0,200}",
+                set in "[a-z_.\\[\\]0-9]{0,24}=[ -~]{0,24}",
+            ) {
+                let _ = parse(&text, "prop", &[]);
+                let _ = parse(DEFAULT_YAML, "prop", &[set]);
+            }
+
+            /// Any in-range level set with --set comes back as set.
+            #[test]
+            fn set_levels_round_trip(k in 0u32..=12, r in 1.0f64..1e6) {
+                let sets = [format!("cloud.levels={k}"), format!("cloud.radius={r}")];
+                let c = parse(DEFAULT_YAML, "prop", &sets).unwrap();
+                prop_assert_eq!(c.cloud.levels, k);
+                prop_assert_eq!(c.cloud.radius, r);
+            }
+
+            /// The line scanner finds every key of a generated block config.
+            #[test]
+            fn line_lookup_finds_generated_keys(n in 1usize..6, pad in 0usize..3) {
+                let mut text = String::from("# header\n");
+                for i in 0..n {
+                    text.push_str(&format!("s{i}:\n"));
+                    for _ in 0..pad { text.push('\n'); }
+                    for j in 0..3 {
+                        text.push_str(&format!("  k{j}: {j}\n"));
+                    }
+                }
+                for i in 0..n {
+                    for j in 0..3 {
+                        let path = parse_path(&format!("s{i}.k{j}")).unwrap();
+                        let want = 2 + i * (4 + pad) + pad + 1 + j;
+                        prop_assert_eq!(find_line(&text, &path), Some(want));
+                    }
+                }
+            }
         }
     }
 }

@@ -11,14 +11,14 @@
 
 pub mod camera;
 pub mod classic;
-pub mod cli;
 pub mod composite;
-pub mod config;
 pub mod fast;
 pub mod model;
-pub mod output;
 pub mod render;
 pub mod scene;
+pub mod config;
+pub mod output;
+pub mod cli;
 pub mod frames;
 pub mod path;
 pub mod pipeline;
