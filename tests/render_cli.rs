@@ -308,11 +308,12 @@ fn one_thread_gives_the_same_frames() {
     }
 }
 
-/// A flight long enough to interrupt: 40 frames at 160×120, level 5.
+/// A flight long enough to interrupt: 40 frames at 200×150, level 7, on
+/// one thread.
 fn slow_config(dir: &Path, extra: &str) -> PathBuf {
     let text = format!(
-        "image: {{ width: 160, height: 120 }}
-cloud: {{ levels: 6 }}
+        "image: {{ width: 200, height: 150 }}
+cloud: {{ levels: 7 }}
 render: {{ threads: 1 }}
 path:
   fps: 10
