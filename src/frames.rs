@@ -54,11 +54,15 @@ fn parse_number(s: &str, what: &str, item: &str) -> Result<u64, String> {
         return Err(format!("item {item:?} is missing its {what}"));
     }
     if !s.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(format!("{what} {s:?} of item {item:?} is not a non-negative integer"));
+        return Err(format!(
+            "{what} {s:?} of item {item:?} is not a non-negative integer"
+        ));
     }
     match s.parse::<u64>() {
         Ok(n) if n <= MAX_FRAME => Ok(n),
-        _ => Err(format!("{what} {s:?} of item {item:?} is above {MAX_FRAME}")),
+        _ => Err(format!(
+            "{what} {s:?} of item {item:?} is above {MAX_FRAME}"
+        )),
     }
 }
 
@@ -111,7 +115,9 @@ impl FrameRange {
         let range = FrameRange { items };
         let count: u128 = range.items.iter().map(|i| i.len() as u128).sum();
         if count > MAX_FRAMES as u128 {
-            return Err(err(format!("it expands to {count} frames, more than {MAX_FRAMES}")));
+            return Err(err(format!(
+                "it expands to {count} frames, more than {MAX_FRAMES}"
+            )));
         }
         Ok(range)
     }
@@ -169,7 +175,11 @@ impl fmt::Display for RangeItem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             RangeItem::Single(n) => write!(f, "{n}"),
-            RangeItem::Span { start, end, step: 1 } => write!(f, "{start}-{end}"),
+            RangeItem::Span {
+                start,
+                end,
+                step: 1,
+            } => write!(f, "{start}-{end}"),
             RangeItem::Span { start, end, step } => write!(f, "{start}-{end}:{step}"),
         }
     }
@@ -241,8 +251,11 @@ mod tests {
     fn item() -> impl Strategy<Value = RangeItem> {
         prop_oneof![
             (0u64..100_000).prop_map(RangeItem::Single),
-            (0u64..100_000, 0u64..1000, 1u64..50)
-                .prop_map(|(start, len, step)| RangeItem::Span { start, end: start + len, step }),
+            (0u64..100_000, 0u64..1000, 1u64..50).prop_map(|(start, len, step)| RangeItem::Span {
+                start,
+                end: start + len,
+                step
+            }),
         ]
     }
 

@@ -117,7 +117,11 @@ fn finite(index: usize, field: &'static str, value: f64) -> Result<f64, PathErro
 
 fn key_pose(index: usize, k: &KeyframeConfig) -> Result<CameraPose, PathError> {
     finite(index, "t", k.t)?;
-    for (c, name) in k.position.iter().zip(["position[0]", "position[1]", "position[2]"]) {
+    for (c, name) in k
+        .position
+        .iter()
+        .zip(["position[0]", "position[1]", "position[2]"])
+    {
         finite(index, name, *c)?;
     }
     let eye = DVec3::from_array(k.position);
@@ -127,7 +131,10 @@ fn key_pose(index: usize, k: &KeyframeConfig) -> Result<CameraPose, PathError> {
             if k.heading_deg.is_some() || k.pitch_deg.is_some() {
                 return Err(PathError::LookAtAndAngles(index));
             }
-            for (c, name) in target.iter().zip(["look_at[0]", "look_at[1]", "look_at[2]"]) {
+            for (c, name) in target
+                .iter()
+                .zip(["look_at[0]", "look_at[1]", "look_at[2]"])
+            {
                 finite(index, name, *c)?;
             }
             let d = DVec3::from_array(target) - eye;
@@ -164,7 +171,9 @@ impl FlightPath {
             };
             let pose = key_pose(0, &k).map_err(|e| match e {
                 // Name the field the user wrote.
-                PathError::NotFinite { field, value, .. } => PathError::CameraNotFinite { field, value },
+                PathError::NotFinite { field, value, .. } => {
+                    PathError::CameraNotFinite { field, value }
+                }
                 e => e,
             })?;
             keys.push(Key {
@@ -284,7 +293,9 @@ pub fn centripetal_catmull_rom(p0: DVec3, p1: DVec3, p2: DVec3, p3: DVec3, u: f6
     let t2 = t1 + d12;
     let t3 = t2 + knot(p2, p3, min);
     let t = t1 + (t2 - t1) * u;
-    let lerp = |a: DVec3, b: DVec3, ta: f64, tb: f64| a * ((tb - t) / (tb - ta)) + b * ((t - ta) / (tb - ta));
+    let lerp = |a: DVec3, b: DVec3, ta: f64, tb: f64| {
+        a * ((tb - t) / (tb - ta)) + b * ((t - ta) / (tb - ta))
+    };
     let a1 = lerp(p0, p1, t0, t1);
     let a2 = lerp(p1, p2, t1, t2);
     let a3 = lerp(p2, p3, t2, t3);
@@ -435,14 +446,23 @@ mod tests {
 
     #[test]
     fn bad_paths_name_the_field() {
-        let e = path(vec![key(1.0, [0.0; 3], 0.0, 0.0, 0.0), key(1.0, [1.0; 3], 0.0, 0.0, 0.0)])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("path.keyframes[1].t") && e.contains("increase"), "{e}");
+        let e = path(vec![
+            key(1.0, [0.0; 3], 0.0, 0.0, 0.0),
+            key(1.0, [1.0; 3], 0.0, 0.0, 0.0),
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("path.keyframes[1].t") && e.contains("increase"),
+            "{e}"
+        );
         let e = path(vec![key(0.0, [0.0, f64::NAN, 0.0], 0.0, 0.0, 0.0)])
             .unwrap_err()
             .to_string();
-        assert!(e.contains("path.keyframes[0].position[1]") && e.contains("NaN"), "{e}");
+        assert!(
+            e.contains("path.keyframes[0].position[1]") && e.contains("NaN"),
+            "{e}"
+        );
         let e = path(vec![key(0.0, [0.0; 3], f64::INFINITY, 0.0, 0.0)])
             .unwrap_err()
             .to_string();

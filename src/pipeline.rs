@@ -46,6 +46,7 @@
 //! timed together as `render_ms`; each output has its own column (see
 //! [`crate::timing`]).
 
+use crate::camera::CameraPose;
 use crate::composite::FrameBuffer;
 use crate::config::Config;
 use crate::fast::FastOptions;
@@ -55,7 +56,6 @@ use crate::output::video::{find_ffmpeg, VideoError, VideoOptions, VideoWriter};
 use crate::output::{is_complete_exr, write_exr, write_png, FrameMeta, OutputError};
 use crate::path::{FlightPath, PathError};
 use crate::render::{RenderError, Renderer};
-use crate::camera::CameraPose;
 use crate::timing::{FrameTiming, RealtimeMode, Summary, TimingLog};
 use crossbeam_channel::{bounded, unbounded, Receiver, Sender};
 use std::collections::{BTreeMap, HashMap};
@@ -224,9 +224,14 @@ struct RenderedFrame {
 enum Rendered {
     Frame(Arc<RenderedFrame>),
     /// Skipped by `--realtime=drop` (its slot had passed).
-    Dropped { seq: usize, frame: u64 },
+    Dropped {
+        seq: usize,
+        frame: u64,
+    },
     /// Not started because the run is stopping.
-    Discarded { seq: usize },
+    Discarded {
+        seq: usize,
+    },
 }
 
 impl Rendered {
@@ -294,14 +299,21 @@ fn ms(d: Duration) -> f64 {
 }
 
 /// The frames of a run: `--frames` or the whole path.
-pub fn plan_frames(config: &Config, path: &FlightPath, range: Option<&FrameRange>) -> Result<Vec<u64>, PipelineError> {
+pub fn plan_frames(
+    config: &Config,
+    path: &FlightPath,
+    range: Option<&FrameRange>,
+) -> Result<Vec<u64>, PipelineError> {
     let start = config.output.start_number as u64;
     match range {
         Some(r) => {
             let f = r.frames();
             if let Some(&first) = f.first() {
                 if first < start {
-                    return Err(PipelineError::FrameBeforeStart { frame: first, start });
+                    return Err(PipelineError::FrameBeforeStart {
+                        frame: first,
+                        start,
+                    });
                 }
             }
             Ok(f)
@@ -312,7 +324,12 @@ pub fn plan_frames(config: &Config, path: &FlightPath, range: Option<&FrameRange
 
 /// Runs the pipeline over `config` (whose file stem is `stem`). `interrupt`
 /// is the flag of [`install_signal_handlers`].
-pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBool) -> Result<RunReport, PipelineError> {
+pub fn run(
+    config: &Config,
+    stem: &str,
+    opts: &RunOptions,
+    interrupt: &AtomicBool,
+) -> Result<RunReport, PipelineError> {
     let wall = Instant::now();
     let path = FlightPath::new(&config.path, &config.camera)?;
     let names = SequenceNames::new(config, stem);
@@ -338,7 +355,8 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
             frames.retain(|&n| {
                 let exr_done = !out.exr || is_complete_exr(&names.frame_path(n, "exr"));
                 let png_done = !out.png
-                    || std::fs::metadata(names.frame_path(n, "png")).is_ok_and(|m| m.is_file() && m.len() > 0);
+                    || std::fs::metadata(names.frame_path(n, "png"))
+                        .is_ok_and(|m| m.is_file() && m.len() > 0);
                 !(exr_done && png_done)
             });
             resumed = before - frames.len();
@@ -377,10 +395,11 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
     }
 
     let threads = opts.threads.unwrap_or(config.render.threads);
-    let renderer = Renderer::new(config.render.algorithm, threads)?.with_fast_options(FastOptions {
-        band_width: config.render.band_width,
-        ..FastOptions::default()
-    });
+    let renderer =
+        Renderer::new(config.render.algorithm, threads)?.with_fast_options(FastOptions {
+            band_width: config.render.band_width,
+            ..FastOptions::default()
+        });
     let scene = config.scene();
     let cap = config.pipeline.channel_capacity.max(1);
     let planned = frames.len();
@@ -418,44 +437,42 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
         let frames_ref = &frames;
         let path_ref = &path;
         let stopping_ref = &stopping;
-        spawn_named(
-            s,
-            "producer",
-            move || {
-                let start_number = config.output.start_number as u64;
-                let run_start = Instant::now();
-                let t_first = frames_ref.first().map(|&n| path_ref.time_of(n - start_number));
-                for (seq, &frame) in frames_ref.iter().enumerate() {
-                    if stopping_ref() {
-                        break;
-                    }
-                    let index = frame - start_number;
-                    let time = path_ref.time_of(index);
-                    let slot = (realtime != RealtimeMode::Off).then(|| {
-                        run_start + Duration::from_secs_f64((time - t_first.unwrap_or(time)).max(0.0))
-                    });
-                    if let Some(slot) = slot {
-                        while Instant::now() < slot {
-                            if stopping_ref() {
-                                return;
-                            }
-                            std::thread::sleep((slot - Instant::now()).min(Duration::from_millis(20)));
+        spawn_named(s, "producer", move || {
+            let start_number = config.output.start_number as u64;
+            let run_start = Instant::now();
+            let t_first = frames_ref
+                .first()
+                .map(|&n| path_ref.time_of(n - start_number));
+            for (seq, &frame) in frames_ref.iter().enumerate() {
+                if stopping_ref() {
+                    break;
+                }
+                let index = frame - start_number;
+                let time = path_ref.time_of(index);
+                let slot = (realtime != RealtimeMode::Off).then(|| {
+                    run_start + Duration::from_secs_f64((time - t_first.unwrap_or(time)).max(0.0))
+                });
+                if let Some(slot) = slot {
+                    while Instant::now() < slot {
+                        if stopping_ref() {
+                            return;
                         }
-                    }
-                    let job = Job {
-                        seq,
-                        frame,
-                        time,
-                        pose: path_ref.pose_of(index),
-                        created: Instant::now(),
-                        slot,
-                    };
-                    if job_tx.send(job).is_err() {
-                        break;
+                        std::thread::sleep((slot - Instant::now()).min(Duration::from_millis(20)));
                     }
                 }
-            },
-        );
+                let job = Job {
+                    seq,
+                    frame,
+                    time,
+                    pose: path_ref.pose_of(index),
+                    created: Instant::now(),
+                    slot,
+                };
+                if job_tx.send(job).is_err() {
+                    break;
+                }
+            }
+        });
 
         // Render workers (rayon inside the renderer).
         for w in 0..opts.render_workers.max(1) {
@@ -463,41 +480,37 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
             let ren_tx = ren_tx.clone();
             let renderer = &renderer;
             let scene = &scene;
-            spawn_named(
-                s,
-                &format!("render-{w}"),
-                move || {
-                    for job in job_rx.iter() {
-                        let msg = if stopping_ref() {
-                            Rendered::Discarded { seq: job.seq }
-                        } else if realtime == RealtimeMode::Drop
-                            && job.slot.is_some_and(|slot| Instant::now() > slot + period)
-                        {
-                            Rendered::Dropped {
-                                seq: job.seq,
-                                frame: job.frame,
-                            }
-                        } else {
-                            let setup = scene.frame(job.pose, job.time);
-                            let t0 = Instant::now();
-                            let (fb, _stats) = renderer.render(&setup);
-                            let done = Instant::now();
-                            let lateness_ms = job
-                                .slot
-                                .map(|slot| ms(done.saturating_duration_since(slot + period)));
-                            Rendered::Frame(Arc::new(RenderedFrame {
-                                job,
-                                fb,
-                                render_ms: ms(done - t0),
-                                lateness_ms,
-                            }))
-                        };
-                        if ren_tx.send(msg).is_err() {
-                            break;
+            spawn_named(s, &format!("render-{w}"), move || {
+                for job in job_rx.iter() {
+                    let msg = if stopping_ref() {
+                        Rendered::Discarded { seq: job.seq }
+                    } else if realtime == RealtimeMode::Drop
+                        && job.slot.is_some_and(|slot| Instant::now() > slot + period)
+                    {
+                        Rendered::Dropped {
+                            seq: job.seq,
+                            frame: job.frame,
                         }
+                    } else {
+                        let setup = scene.frame(job.pose, job.time);
+                        let t0 = Instant::now();
+                        let (fb, _stats) = renderer.render(&setup);
+                        let done = Instant::now();
+                        let lateness_ms = job
+                            .slot
+                            .map(|slot| ms(done.saturating_duration_since(slot + period)));
+                        Rendered::Frame(Arc::new(RenderedFrame {
+                            job,
+                            fb,
+                            render_ms: ms(done - t0),
+                            lateness_ms,
+                        }))
+                    };
+                    if ren_tx.send(msg).is_err() {
+                        break;
                     }
-                },
-            );
+                }
+            });
         }
         drop(job_rx);
         drop(ren_tx);
@@ -582,42 +595,38 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
 
         // Ordered reassembler: frames leave in `seq` order.
         let ev_tx_r = ev_tx.clone();
-        spawn_named(
-            s,
-            "reassemble",
-            move || {
-                let mut next = 0usize;
-                let mut waiting: BTreeMap<usize, Rendered> = BTreeMap::new();
-                let mut sink_txs = sink_txs;
-                for msg in ren_rx.iter() {
-                    waiting.insert(msg.seq(), msg);
-                    while let Some(msg) = waiting.remove(&next) {
-                        next += 1;
-                        let out = match msg {
-                            Rendered::Discarded { .. } => continue,
-                            Rendered::Dropped { frame, .. } => {
-                                let _ = ev_tx_r.send(Event::Dropped(frame));
-                                SinkMsg::Dropped
-                            }
-                            Rendered::Frame(f) => {
-                                let _ = ev_tx_r.send(Event::Rendered {
-                                    seq: f.job.seq,
-                                    frame: f.job.frame,
-                                    time: f.job.time,
-                                    render_ms: f.render_ms,
-                                    created: f.job.created,
-                                    lateness_ms: f.lateness_ms,
-                                });
-                                SinkMsg::Frame(f)
-                            }
-                        };
-                        // A sink that has stopped (its error is recorded) is
-                        // dropped from the fan-out; the others go on.
-                        sink_txs.retain(|(_, tx)| tx.send(out.clone()).is_ok());
-                    }
+        spawn_named(s, "reassemble", move || {
+            let mut next = 0usize;
+            let mut waiting: BTreeMap<usize, Rendered> = BTreeMap::new();
+            let mut sink_txs = sink_txs;
+            for msg in ren_rx.iter() {
+                waiting.insert(msg.seq(), msg);
+                while let Some(msg) = waiting.remove(&next) {
+                    next += 1;
+                    let out = match msg {
+                        Rendered::Discarded { .. } => continue,
+                        Rendered::Dropped { frame, .. } => {
+                            let _ = ev_tx_r.send(Event::Dropped(frame));
+                            SinkMsg::Dropped
+                        }
+                        Rendered::Frame(f) => {
+                            let _ = ev_tx_r.send(Event::Rendered {
+                                seq: f.job.seq,
+                                frame: f.job.frame,
+                                time: f.job.time,
+                                render_ms: f.render_ms,
+                                created: f.job.created,
+                                lateness_ms: f.lateness_ms,
+                            });
+                            SinkMsg::Frame(f)
+                        }
+                    };
+                    // A sink that has stopped (its error is recorded) is
+                    // dropped from the fan-out; the others go on.
+                    sink_txs.retain(|(_, tx)| tx.send(out.clone()).is_ok());
                 }
-            },
-        );
+            }
+        });
         drop(ev_tx);
 
         // Collector on this thread: per-frame timing and progress.
@@ -632,7 +641,10 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
         let mut announced = false;
         let finish = |p: Pending| -> FrameTiming {
             let mut t = p.timing;
-            t.frame_ms = t.render_ms + t.exr_ms.unwrap_or(0.0) + t.png_ms.unwrap_or(0.0) + t.video_ms.unwrap_or(0.0);
+            t.frame_ms = t.render_ms
+                + t.exr_ms.unwrap_or(0.0)
+                + t.png_ms.unwrap_or(0.0)
+                + t.video_ms.unwrap_or(0.0);
             t.latency_ms = ms(p.last - p.created);
             t
         };
@@ -720,7 +732,10 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
     log.frames.sort_by_key(|f| f.frame);
 
     let interrupted = interrupt.load(Ordering::SeqCst);
-    let first = failure.first.into_inner().unwrap_or_else(|p| p.into_inner());
+    let first = failure
+        .first
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner());
     let video_error = video_error.into_inner().unwrap_or_else(|p| p.into_inner());
     let summary = log.summary(
         config.timing.budget_ms,
@@ -764,7 +779,11 @@ pub fn run(config: &Config, stem: &str, opts: &RunOptions, interrupt: &AtomicBoo
 
 /// The video sink loop: frames in order, dropped frames repeat the last
 /// image, then finish (stdin closed, trailer written, renamed).
-fn video_sink(mut w: VideoWriter, rx: &Receiver<SinkMsg>, ev: &Sender<Event>) -> Result<u64, VideoError> {
+fn video_sink(
+    mut w: VideoWriter,
+    rx: &Receiver<SinkMsg>,
+    ev: &Sender<Event>,
+) -> Result<u64, VideoError> {
     for msg in rx.iter() {
         match msg {
             SinkMsg::Frame(f) => {
@@ -784,18 +803,22 @@ fn video_sink(mut w: VideoWriter, rx: &Receiver<SinkMsg>, ev: &Sender<Event>) ->
     w.finish()
 }
 
-fn write_timing(names: &SequenceNames, log: &TimingLog, summary: &Summary) -> Result<(), PipelineError> {
+fn write_timing(
+    names: &SequenceNames,
+    log: &TimingLog,
+    summary: &Summary,
+) -> Result<(), PipelineError> {
     let err = |path: PathBuf| move |source| PipelineError::Timing { path, source };
     let csv = names.file("timing.csv");
-    log.write_csv(&csv, summary.budget_ms).map_err(err(csv.clone()))?;
+    log.write_csv(&csv, summary.budget_ms)
+        .map_err(err(csv.clone()))?;
     let json = names.file("timing.json");
     summary.write_json(&json).map_err(err(json.clone()))?;
     let png = names.file("timing.png");
-    crate::timing::write_plot(&png, log, summary.budget_ms)
-        .map_err(|m| PipelineError::Timing {
-            path: png.clone(),
-            source: std::io::Error::other(m),
-        })
+    crate::timing::write_plot(&png, log, summary.budget_ms).map_err(|m| PipelineError::Timing {
+        path: png.clone(),
+        source: std::io::Error::other(m),
+    })
 }
 
 /// Progress: an indicatif bar on a terminal, a plain line every few
@@ -840,7 +863,9 @@ impl ProgressShow {
     }
 
     fn tick(&mut self) {
-        if self.lines && (self.last_line.elapsed() >= Duration::from_secs(2) || self.done == self.total) {
+        if self.lines
+            && (self.last_line.elapsed() >= Duration::from_secs(2) || self.done == self.total)
+        {
             self.last_line = Instant::now();
             let secs = self.start.elapsed().as_secs_f64();
             eprintln!(
@@ -911,11 +936,7 @@ pub enum RealtimeArg {
 /// runs the pipeline.
 pub fn command(a: &RenderArgs) -> anyhow::Result<()> {
     use anyhow::Context as _;
-    let frames = a
-        .frames
-        .as_deref()
-        .map(FrameRange::parse)
-        .transpose()?;
+    let frames = a.frames.as_deref().map(FrameRange::parse).transpose()?;
     if let Some(t) = a.threads {
         if t > 1024 {
             anyhow::bail!("--threads {t}: allowed 0..=1024");
@@ -929,7 +950,11 @@ pub fn command(a: &RenderArgs) -> anyhow::Result<()> {
     let opts = RunOptions {
         frames,
         resume: a.resume,
-        progress: if a.quiet { Progress::Quiet } else { Progress::Auto },
+        progress: if a.quiet {
+            Progress::Quiet
+        } else {
+            Progress::Auto
+        },
         realtime: match a.realtime {
             None => RealtimeMode::Off,
             Some(RealtimeArg::Clock) => RealtimeMode::Clock,
@@ -951,7 +976,9 @@ pub fn output_dir(config: &Config, stem: &str) -> PathBuf {
 /// Whether every frame file of `frames` exists complete in `dir` (EXR).
 pub fn exr_sequence_complete(config: &Config, stem: &str, frames: &[u64]) -> bool {
     let n = SequenceNames::new(config, stem);
-    frames.iter().all(|&f| is_complete_exr(&n.frame_path(f, "exr")))
+    frames
+        .iter()
+        .all(|&f| is_complete_exr(&n.frame_path(f, "exr")))
 }
 
 /// Spawns a named thread in the scope.

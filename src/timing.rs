@@ -164,7 +164,13 @@ pub struct TimingLog {
 
 impl TimingLog {
     /// The summary against `budget_ms` over `wall_s` seconds of run.
-    pub fn summary(&self, budget_ms: f64, wall_s: f64, realtime: RealtimeMode, interrupted: bool) -> Summary {
+    pub fn summary(
+        &self,
+        budget_ms: f64,
+        wall_s: f64,
+        realtime: RealtimeMode,
+        interrupted: bool,
+    ) -> Summary {
         let f = &self.frames;
         let total = Stats::of(f.iter().map(|x| x.frame_ms));
         let over = f.iter().filter(|x| x.over(budget_ms)).count();
@@ -180,7 +186,10 @@ impl TimingLog {
         }
         let mut outputs = Vec::new();
         for (name, get) in [
-            ("exr_ms", (|x: &FrameTiming| x.exr_ms) as fn(&FrameTiming) -> Option<f64>),
+            (
+                "exr_ms",
+                (|x: &FrameTiming| x.exr_ms) as fn(&FrameTiming) -> Option<f64>,
+            ),
             ("png_ms", |x: &FrameTiming| x.png_ms),
             ("video_ms", |x: &FrameTiming| x.video_ms),
         ] {
@@ -202,15 +211,26 @@ impl TimingLog {
             max: total.max,
             budget_ms,
             frames_over_budget: over,
-            over_budget_share: if f.is_empty() { 0.0 } else { over as f64 / f.len() as f64 },
+            over_budget_share: if f.is_empty() {
+                0.0
+            } else {
+                over as f64 / f.len() as f64
+            },
             longest_overrun_run: longest,
-            sustained_fps: if wall_s > 0.0 { f.len() as f64 / wall_s } else { 0.0 },
+            sustained_fps: if wall_s > 0.0 {
+                f.len() as f64 / wall_s
+            } else {
+                0.0
+            },
             wall_s,
             render_ms: Stats::of(f.iter().map(|x| x.render_ms)),
             latency_ms: Stats::of(f.iter().map(|x| x.latency_ms)),
             outputs,
             realtime,
-            late_frames: f.iter().filter(|x| x.lateness_ms.is_some_and(|l| l > 0.0)).count(),
+            late_frames: f
+                .iter()
+                .filter(|x| x.lateness_ms.is_some_and(|l| l > 0.0))
+                .count(),
             lateness_ms: lateness,
             dropped_frames: self.dropped.clone(),
             resumed_frames: self.resumed,
@@ -265,7 +285,11 @@ impl Summary {
             self.frames,
             self.wall_s,
             self.sustained_fps,
-            if self.interrupted { " (interrupted)" } else { "" }
+            if self.interrupted {
+                " (interrupted)"
+            } else {
+                ""
+            }
         );
         s.push_str(&format!(
             "  frame ms (render + outputs): mean {:.2}  p50 {:.2}  p95 {:.2}  p99 {:.2}  max {:.2}\n",
@@ -306,7 +330,10 @@ impl Summary {
             ));
         }
         if self.resumed_frames > 0 {
-            s.push_str(&format!("  resumed: {} frames were already complete\n", self.resumed_frames));
+            s.push_str(&format!(
+                "  resumed: {} frames were already complete\n",
+                self.resumed_frames
+            ));
         }
         s
     }
@@ -367,7 +394,10 @@ pub fn write_plot(path: &Path, log: &TimingLog, budget_ms: f64) -> Result<(), St
             .label("render")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.mix(0.5)));
         chart
-            .draw_series(LineSeries::new(f.iter().map(|x| (x.frame as f64, x.frame_ms)), &BLACK))
+            .draw_series(LineSeries::new(
+                f.iter().map(|x| (x.frame as f64, x.frame_ms)),
+                &BLACK,
+            ))
             .map_err(|e| err(&e))?
             .label("render + outputs")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
@@ -412,8 +442,11 @@ pub fn write_plot(path: &Path, log: &TimingLog, budget_ms: f64) -> Result<(), St
             Rectangle::new([(x0, 0), (x0 + width, c)], BLUE.mix(0.6).filled())
         }))
         .map_err(|e| err(&e))?;
-        hist.draw_series(LineSeries::new([(budget_ms, 0), (budget_ms, cmax)], RED.stroke_width(2)))
-            .map_err(|e| err(&e))?;
+        hist.draw_series(LineSeries::new(
+            [(budget_ms, 0), (budget_ms, cmax)],
+            RED.stroke_width(2),
+        ))
+        .map_err(|e| err(&e))?;
         root.present().map_err(|e| err(&e))?;
     }
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| err(&"buffer size"))?;

@@ -117,11 +117,16 @@ fn a_failing_sink_is_the_reported_cause() {
     let e = run(&cfg, "small", &quiet(), &AtomicBool::new(false)).unwrap_err();
     assert!(matches!(e, PipelineError::Output { frame: 4, .. }), "{e:?}");
     let chain = format!("{:#}", anyhow::Error::from(e));
-    assert!(chain.contains("frame 4") && chain.contains("small.0004.exr"), "{chain}");
+    assert!(
+        chain.contains("frame 4") && chain.contains("small.0004.exr"),
+        "{chain}"
+    );
     assert!(!chain.contains("channel"), "{chain}");
     // Frames before the failure are complete; the timing report was written.
     for n in 1..=3 {
-        assert!(cloudslice::output::is_complete_exr(&out.join(format!("small.{n:04}.exr"))));
+        assert!(cloudslice::output::is_complete_exr(
+            &out.join(format!("small.{n:04}.exr"))
+        ));
     }
     assert!(out.join("timing.json").exists());
 }
@@ -132,6 +137,16 @@ fn interrupt_before_start_writes_nothing_but_the_report() {
     let out = d.path().join("out");
     let cfg = small(&out);
     let e = run(&cfg, "small", &quiet(), &AtomicBool::new(true)).unwrap_err();
-    assert!(matches!(e, PipelineError::Interrupted { written: 0, planned: 9, .. }), "{e:?}");
+    assert!(
+        matches!(
+            e,
+            PipelineError::Interrupted {
+                written: 0,
+                planned: 9,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
     assert!(out.join("timing.csv").exists());
 }

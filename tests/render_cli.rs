@@ -56,7 +56,11 @@ fn text(o: &Output) -> (String, String) {
 
 fn ok(o: &Output) -> (String, String) {
     let (out, err) = text(o);
-    assert!(o.status.success(), "render failed ({:?}):\n{out}\n{err}", o.status);
+    assert!(
+        o.status.success(),
+        "render failed ({:?}):\n{out}\n{err}",
+        o.status
+    );
     (out, err)
 }
 
@@ -71,7 +75,10 @@ fn exr_files(dir: &Path) -> Vec<String> {
 }
 
 fn names(stem: &str, frames: impl IntoIterator<Item = u64>) -> Vec<String> {
-    frames.into_iter().map(|f| format!("{stem}.{f:04}.exr")).collect()
+    frames
+        .into_iter()
+        .map(|f| format!("{stem}.{f:04}.exr"))
+        .collect()
 }
 
 /// The file with its `renderTimeMs` value (the only field that varies
@@ -91,11 +98,23 @@ fn without_render_time(path: &Path) -> Vec<u8> {
 
 fn ffprobe(path: &Path) -> String {
     let o = Command::new("ffprobe")
-        .args(["-v", "error", "-count_frames", "-select_streams", "v:0", "-show_streams"])
+        .args([
+            "-v",
+            "error",
+            "-count_frames",
+            "-select_streams",
+            "v:0",
+            "-show_streams",
+        ])
         .arg(path)
         .output()
         .expect("ffprobe is needed for this test: apt-get install ffmpeg");
-    assert!(o.status.success(), "ffprobe failed on {}: {}", path.display(), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "ffprobe failed on {}: {}",
+        path.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
@@ -108,7 +127,10 @@ fn probe_field(probe: &str, key: &str) -> String {
 }
 
 fn assert_ffmpeg() {
-    let ok = Command::new("ffmpeg").arg("-version").stdout(Stdio::null()).status();
+    let ok = Command::new("ffmpeg")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .status();
     assert!(
         ok.is_ok_and(|s| s.success()),
         "ffmpeg is needed for this test: apt-get install ffmpeg"
@@ -120,7 +142,9 @@ fn csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let t = std::fs::read_to_string(path).unwrap();
     let mut lines = t.lines();
     let header = lines.next().unwrap().split(',').map(String::from).collect();
-    let rows = lines.map(|l| l.split(',').map(String::from).collect()).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
     (header, rows)
 }
 
@@ -147,7 +171,12 @@ fn exr_sequence_video_and_timing() {
         let img = exr::prelude::read_first_flat_layer_from_file(&p).unwrap();
         let layer = &img.layer_data;
         assert_eq!((layer.size.0, layer.size.1), (64, 48));
-        let ch: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
+        let ch: Vec<String> = layer
+            .channel_data
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
         assert_eq!(ch, ["A", "B", "G", "R", "Z"]);
         for c in &layer.channel_data.list {
             match (c.name.to_string().as_str(), &c.sample_data) {
@@ -160,8 +189,13 @@ fn exr_sequence_video_and_timing() {
         assert!(a.world_to_camera.is_some(), "{name}: worldToCamera");
         assert_eq!(a.frames_per_second, Some((10, 1)), "{name}");
         let tc = img.attributes.time_code.expect("timeCode");
-        assert_eq!(cloudslice::output::exr::frame_from_time_code(&tc), k as u32 + 1);
-        assert!(matches!(a.other.get(&Text::from("renderTimeMs")), Some(AttributeValue::F32(ms)) if *ms > 0.0));
+        assert_eq!(
+            cloudslice::output::exr::frame_from_time_code(&tc),
+            k as u32 + 1
+        );
+        assert!(
+            matches!(a.other.get(&Text::from("renderTimeMs")), Some(AttributeValue::F32(ms)) if *ms > 0.0)
+        );
     }
 
     // The video: ffprobe's frame count, size, codec, pixel format, colour tags.
@@ -181,10 +215,21 @@ fn exr_sequence_video_and_timing() {
     // timing.csv: a row a frame; timing.json agrees with it.
     let (h, rows) = csv(&out.join("timing.csv"));
     assert_eq!(rows.len(), 10);
-    for col in ["frame", "render_ms", "exr_ms", "video_ms", "frame_ms", "latency_ms", "over_budget"] {
+    for col in [
+        "frame",
+        "render_ms",
+        "exr_ms",
+        "video_ms",
+        "frame_ms",
+        "latency_ms",
+        "over_budget",
+    ] {
         assert!(h.iter().any(|c| c == col), "timing.csv lacks {col}: {h:?}");
     }
-    assert_eq!(column(&h, &rows, "frame"), (1..=10).map(|x| x as f64).collect::<Vec<_>>());
+    assert_eq!(
+        column(&h, &rows, "frame"),
+        (1..=10).map(|x| x as f64).collect::<Vec<_>>()
+    );
     let frame_ms = column(&h, &rows, "frame_ms");
     let render_ms = column(&h, &rows, "render_ms");
     let exr_ms = column(&h, &rows, "exr_ms");
@@ -194,10 +239,17 @@ fn exr_sequence_video_and_timing() {
     }
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
-    let num = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("timing.json {k}: {j}"));
+    let num = |k: &str| {
+        j[k].as_f64()
+            .unwrap_or_else(|| panic!("timing.json {k}: {j}"))
+    };
     assert_eq!(num("frames"), 10.0);
     let mean = frame_ms.iter().sum::<f64>() / 10.0;
-    assert!((num("mean") - mean).abs() < 1e-3, "mean {} vs {mean}", num("mean"));
+    assert!(
+        (num("mean") - mean).abs() < 1e-3,
+        "mean {} vs {mean}",
+        num("mean")
+    );
     let mut sorted = frame_ms.clone();
     sorted.sort_by(f64::total_cmp);
     assert!((num("max") - sorted[9]).abs() < 1e-3);
@@ -234,8 +286,15 @@ fn frame_ranges_select_frames_and_bad_ones_fail() {
         let o = render(&cfg, &["--frames", bad]);
         let (_, err) = text(&o);
         assert!(!o.status.success(), "{bad} accepted");
-        assert!(err.contains("bad frame range") && err.contains(bad), "{bad}: {err}");
-        assert_eq!(err.lines().filter(|l| l.starts_with("error")).count(), 1, "{err}");
+        assert!(
+            err.contains("bad frame range") && err.contains(bad),
+            "{bad}: {err}"
+        );
+        assert_eq!(
+            err.lines().filter(|l| l.starts_with("error")).count(),
+            1,
+            "{err}"
+        );
     }
     // Frame 0 is before output.start_number (1).
     let (_, err) = text(&render(&cfg, &["--frames", "0-3"]));
@@ -286,7 +345,11 @@ fn pipeline_frames_match_single_frame_command() {
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let piped = d.path().join("out").join(format!("static.{n:04}.exr"));
-        assert_eq!(without_render_time(&piped), without_render_time(&single), "frame {n}");
+        assert_eq!(
+            without_render_time(&piped),
+            without_render_time(&single),
+            "frame {n}"
+        );
     }
 }
 
@@ -296,8 +359,22 @@ fn one_thread_gives_the_same_frames() {
     let d2 = tempfile::tempdir().unwrap();
     let c1 = small_config(d1.path(), "");
     let c2 = small_config(d2.path(), "");
-    ok(&render(&c1, &["--threads", "1", "--quiet", "--frames", "1-10:2"]));
-    ok(&render(&c2, &["--threads", "2", "--quiet", "--frames", "1-10:2", "--render-workers", "2"]));
+    ok(&render(
+        &c1,
+        &["--threads", "1", "--quiet", "--frames", "1-10:2"],
+    ));
+    ok(&render(
+        &c2,
+        &[
+            "--threads",
+            "2",
+            "--quiet",
+            "--frames",
+            "1-10:2",
+            "--render-workers",
+            "2",
+        ],
+    ));
     for f in [1, 3, 5, 7, 9] {
         let n = format!("small.{f:04}.exr");
         assert_eq!(
@@ -340,7 +417,10 @@ fn wait_for_frames(dir: &Path, n: usize, child: &mut std::process::Child) {
         if let Ok(Some(s)) = child.try_wait() {
             panic!("render ended ({s}) before {n} frames were written");
         }
-        assert!(start.elapsed() < Duration::from_secs(120), "no frames after 120 s");
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no frames after 120 s"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -370,13 +450,23 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| !n.ends_with(".exr"))
         .collect();
-    assert!(others.iter().all(|n| n.starts_with("timing.")), "{others:?}");
+    assert!(
+        others.iter().all(|n| n.starts_with("timing.")),
+        "{others:?}"
+    );
 
     let (stdout, _) = ok(&render(&cfg, &["--resume"]));
-    assert!(stdout.contains(&format!("resumed: {} frames", partial.len())), "{stdout}");
+    assert!(
+        stdout.contains(&format!("resumed: {} frames", partial.len())),
+        "{stdout}"
+    );
     assert_eq!(exr_files(&out), names("slow", 1..=40));
     let (_, rows) = csv(&out.join("timing.csv"));
-    assert_eq!(rows.len(), 40 - partial.len(), "timing of the frames rendered now");
+    assert_eq!(
+        rows.len(),
+        40 - partial.len(),
+        "timing of the frames rendered now"
+    );
 
     // An uninterrupted run gives the same bytes (but the render time).
     let d2 = tempfile::tempdir().unwrap();
@@ -406,7 +496,11 @@ fn sigint_during_exr_and_video_leaves_a_playable_video() {
         .unwrap();
     wait_for_frames(&out, 4, &mut child);
     let pid = child.id().to_string();
-    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
     let o = child.wait_with_output().unwrap();
     let (stdout, stderr) = text(&o);
     assert!(!o.status.success(), "an interrupted run must exit non-zero");
@@ -421,7 +515,10 @@ fn sigint_during_exr_and_video_leaves_a_playable_video() {
     // with one frame per frame written.
     let video = out.join("flight.mkv");
     let probe = ffprobe(&video);
-    assert_eq!(probe_field(&probe, "nb_read_frames"), written.len().to_string());
+    assert_eq!(
+        probe_field(&probe, "nb_read_frames"),
+        written.len().to_string()
+    );
     let (_, rows) = csv(&out.join("timing.csv"));
     assert_eq!(rows.len(), written.len());
     let j: serde_json::Value =
@@ -433,7 +530,10 @@ fn sigint_during_exr_and_video_leaves_a_playable_video() {
 fn missing_ffmpeg_is_one_line_and_other_outputs_are_written() {
     let d = tempfile::tempdir().unwrap();
     let cfg = small_config(d.path(), "  video: flight.mp4\n");
-    let o = render(&cfg, &["--ffmpeg", "/nonexistent/bin/ffmpeg", "--frames", "1-3"]);
+    let o = render(
+        &cfg,
+        &["--ffmpeg", "/nonexistent/bin/ffmpeg", "--frames", "1-3"],
+    );
     let (_, err) = ok(&o);
     let lines: Vec<&str> = err.lines().filter(|l| l.contains("ffmpeg")).collect();
     assert_eq!(lines.len(), 1, "{err}");
@@ -450,7 +550,10 @@ fn missing_ffmpeg_is_one_line_and_other_outputs_are_written() {
         .output()
         .unwrap();
     let (_, err) = ok(&o);
-    assert!(err.contains("no `ffmpeg` on PATH") && err.contains("apt-get install ffmpeg"), "{err}");
+    assert!(
+        err.contains("no `ffmpeg` on PATH") && err.contains("apt-get install ffmpeg"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -476,8 +579,15 @@ fn ffmpeg_dying_mid_run_is_reported_and_exrs_are_kept() {
     assert!(err.contains("fake ffmpeg: encoder exploded"), "{err}");
     assert!(!err.to_lowercase().contains("broken pipe"), "{err}");
     let out = d.path().join("out");
-    assert_eq!(exr_files(&out), names("small", 1..=10), "EXR sequence finished");
-    assert_eq!(std::fs::read(out.join("flight.mp4")).unwrap(), b"previous good video");
+    assert_eq!(
+        exr_files(&out),
+        names("small", 1..=10),
+        "EXR sequence finished"
+    );
+    assert_eq!(
+        std::fs::read(out.join("flight.mp4")).unwrap(),
+        b"previous good video"
+    );
     assert!(!out.join(".flight.partial.mp4").exists());
 }
 
@@ -488,10 +598,19 @@ fn bad_keyframes_are_named() {
     let o = render(&cfg, &["--set", "path.keyframes[1].t=0.0"]);
     let (_, err) = text(&o);
     assert!(!o.status.success());
-    assert!(err.contains("path.keyframes[1].t") && err.contains("increasing"), "{err}");
+    assert!(
+        err.contains("path.keyframes[1].t") && err.contains("increasing"),
+        "{err}"
+    );
     for (set, field) in [
-        ("path.keyframes[0].position=[0, .nan, 0]", "path.keyframes[0].position"),
-        ("path.keyframes[1].heading_deg=.inf", "path.keyframes[1].heading_deg"),
+        (
+            "path.keyframes[0].position=[0, .nan, 0]",
+            "path.keyframes[0].position",
+        ),
+        (
+            "path.keyframes[1].heading_deg=.inf",
+            "path.keyframes[1].heading_deg",
+        ),
         ("path.fps=.nan", "path.fps"),
     ] {
         let o = render(&cfg, &["--set", set]);
@@ -511,11 +630,17 @@ fn unwritable_output_folder_fails_before_frame_one() {
     let started = Instant::now();
     let o = render(
         &cfg,
-        &["--set", &format!("output.dir={}", file.join("sub").display())],
+        &[
+            "--set",
+            &format!("output.dir={}", file.join("sub").display()),
+        ],
     );
     let (out, err) = text(&o);
     assert!(!o.status.success());
-    assert!(err.contains("cannot be written (checked before frame 1)"), "{err}");
+    assert!(
+        err.contains("cannot be written (checked before frame 1)"),
+        "{err}"
+    );
     assert!(err.contains("a-file/sub"), "{err}");
     assert!(!out.contains("timing:"), "no frame rendered: {out}");
     assert!(started.elapsed() < Duration::from_secs(10));
@@ -523,17 +648,27 @@ fn unwritable_output_folder_fails_before_frame_one() {
     // A read-only mount, where root may mount (else say so and skip this part).
     let ro = d.path().join("ro");
     std::fs::create_dir(&ro).unwrap();
-    let bind = Command::new("mount").args(["--bind"]).arg(&ro).arg(&ro).status();
+    let bind = Command::new("mount")
+        .args(["--bind"])
+        .arg(&ro)
+        .arg(&ro)
+        .status();
     if !bind.is_ok_and(|s| s.success()) {
         eprintln!("skipped: read-only bind mount not allowed here");
         return;
     }
-    let remount = Command::new("mount").args(["-o", "remount,bind,ro"]).arg(&ro).status();
+    let remount = Command::new("mount")
+        .args(["-o", "remount,bind,ro"])
+        .arg(&ro)
+        .status();
     if remount.is_ok_and(|s| s.success()) {
         let o = render(&cfg, &["--set", &format!("output.dir={}", ro.display())]);
         let (_, err) = text(&o);
         assert!(!o.status.success());
-        assert!(err.contains("cannot be written (checked before frame 1)") && err.contains("Read-only"), "{err}");
+        assert!(
+            err.contains("cannot be written (checked before frame 1)") && err.contains("Read-only"),
+            "{err}"
+        );
     } else {
         eprintln!("skipped: read-only remount not allowed here");
     }
@@ -545,7 +680,16 @@ fn realtime_modes_report_lateness_and_drops() {
     let d = tempfile::tempdir().unwrap();
     // 500 fps: far faster than this scene renders on one thread.
     let cfg = slow_config(d.path(), "");
-    let o = render(&cfg, &["--realtime=drop", "--set", "path.fps=500", "--frames", "1-60"]);
+    let o = render(
+        &cfg,
+        &[
+            "--realtime=drop",
+            "--set",
+            "path.fps=500",
+            "--frames",
+            "1-60",
+        ],
+    );
     let (stdout, _) = ok(&o);
     assert!(stdout.contains("real time (Drop)"), "{stdout}");
     let out = d.path().join("out");
@@ -560,10 +704,14 @@ fn realtime_modes_report_lateness_and_drops() {
 
     let d = tempfile::tempdir().unwrap();
     let cfg = slow_config(d.path(), "");
-    let (stdout, _) = ok(&render(&cfg, &["--realtime", "--set", "path.fps=500", "--frames", "1-20"]));
+    let (stdout, _) = ok(&render(
+        &cfg,
+        &["--realtime", "--set", "path.fps=500", "--frames", "1-20"],
+    ));
     assert!(stdout.contains("real time (Clock)"), "{stdout}");
     let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.path().join("out/timing.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.path().join("out/timing.json")).unwrap())
+            .unwrap();
     assert_eq!(j["frames"].as_u64(), Some(20));
     assert!(j["late_frames"].as_u64().unwrap() > 0, "{j}");
     assert_eq!(j["dropped_frames"].as_array().unwrap().len(), 0);

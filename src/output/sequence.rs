@@ -19,7 +19,11 @@ pub struct SequenceNames {
 impl SequenceNames {
     /// The names of `config`, whose file stem is `stem`.
     pub fn new(config: &Config, stem: &str) -> Self {
-        let name = config.output.name.clone().unwrap_or_else(|| stem.to_string());
+        let name = config
+            .output
+            .name
+            .clone()
+            .unwrap_or_else(|| stem.to_string());
         let dir = match &config.output.dir {
             Some(d) => PathBuf::from(d),
             None => Path::new("out").join(&name),
@@ -33,7 +37,12 @@ impl SequenceNames {
 
     /// `DIR/NAME.0042.EXT` for frame 42 with padding 4.
     pub fn frame_path(&self, frame: u64, ext: &str) -> PathBuf {
-        self.dir.join(format!("{}.{:0width$}.{ext}", self.name, frame, width = self.padding))
+        self.dir.join(format!(
+            "{}.{:0width$}.{ext}",
+            self.name,
+            frame,
+            width = self.padding
+        ))
     }
 
     /// A file directly in the folder.
@@ -63,7 +72,10 @@ mod tests {
         let c = Config::default();
         let n = SequenceNames::new(&c, "flight");
         assert_eq!(n.dir, Path::new("out/flight"));
-        assert_eq!(n.frame_path(7, "exr"), Path::new("out/flight/flight.0007.exr"));
+        assert_eq!(
+            n.frame_path(7, "exr"),
+            Path::new("out/flight/flight.0007.exr")
+        );
     }
 
     #[test]

@@ -110,7 +110,10 @@ pub fn find_ffmpeg(explicit: Option<&Path>, video: &Path) -> Result<PathBuf, Vid
         return if p.is_file() {
             Ok(p.to_path_buf())
         } else {
-            Err(missing(format!("--ffmpeg `{}` does not exist", p.display())))
+            Err(missing(format!(
+                "--ffmpeg `{}` does not exist",
+                p.display()
+            )))
         };
     }
     let path = std::env::var_os("PATH").unwrap_or_default();
@@ -380,14 +383,21 @@ mod tests {
         assert_eq!(container_of(Path::new("a/b.MKV")), Some("matroska"));
         assert_eq!(container_of(Path::new("a/b.mov")), Some("mov"));
         assert_eq!(container_of(Path::new("a/b.avi")), None);
-        assert_eq!(partial_name(Path::new("out/x/v.mp4")), Path::new("out/x/.v.partial.mp4"));
+        assert_eq!(
+            partial_name(Path::new("out/x/v.mp4")),
+            Path::new("out/x/.v.partial.mp4")
+        );
     }
 
     #[test]
     fn missing_ffmpeg_names_apt() {
-        let e = find_ffmpeg(Some(Path::new("/nonexistent/ffmpeg")), Path::new("v.mp4")).unwrap_err();
+        let e =
+            find_ffmpeg(Some(Path::new("/nonexistent/ffmpeg")), Path::new("v.mp4")).unwrap_err();
         let s = e.to_string();
-        assert!(s.contains("apt-get install ffmpeg") && s.contains("/nonexistent/ffmpeg"), "{s}");
+        assert!(
+            s.contains("apt-get install ffmpeg") && s.contains("/nonexistent/ffmpeg"),
+            "{s}"
+        );
         assert!(!s.contains('\n'));
     }
 }
