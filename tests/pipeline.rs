@@ -150,3 +150,51 @@ fn interrupt_before_start_writes_nothing_but_the_report() {
     );
     assert!(out.join("timing.csv").exists());
 }
+
+fn shipped(name: &str) -> Config {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
+    config::load(Some(&p), &[]).unwrap().config
+}
+
+#[test]
+fn shipped_flights_do_what_they_say() {
+    // Every shipped config gives a valid path.
+    for e in std::fs::read_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs")).unwrap() {
+        let p = e.unwrap().path();
+        let c = config::load(Some(&p), &[]).unwrap().config;
+        let path = FlightPath::new(&c.path, &c.camera).unwrap();
+        assert!(path.frame_count() >= 1, "{}", p.display());
+    }
+    let dist = |c: &Config, i: u64| {
+        let path = FlightPath::new(&c.path, &c.camera).unwrap();
+        let centre = glam::DVec3::from_array(c.cloud.center)
+            + glam::DVec3::from_array(c.cloud.wind) * path.time_of(i);
+        (path.pose_of(i).eye - centre, path)
+    };
+    // The default flight approaches, flies through and leaves on the far side.
+    let d = shipped("default.yaml");
+    let (_, path) = dist(&d, 0);
+    let n = path.frame_count();
+    assert!(n <= 240, "default flight is short: {n} frames");
+    let r = d.cloud.radius;
+    assert!(dist(&d, 0).0.z < -2.0 * r);
+    assert!((0..n).any(|i| dist(&d, i).0.length() < 0.3 * r), "through the cloud");
+    assert!(dist(&d, n - 1).0.z > 2.0 * r);
+    assert!(d.output.video.as_deref() == Some("default.mp4"));
+    // The inside flight never leaves the base sphere.
+    let c = shipped("inside_cloud.yaml");
+    let (_, path) = dist(&c, 0);
+    for i in 0..path.frame_count() {
+        assert!(dist(&c, i).0.length() < 0.8 * c.cloud.radius, "frame {i}");
+    }
+    // The 60 Hz pass: straight, constant speed, long.
+    let s = shipped("straight_60hz.yaml");
+    let path = FlightPath::new(&s.path, &s.camera).unwrap();
+    assert_eq!(s.path.fps, 60.0);
+    assert!(path.frame_count() >= 600);
+    let step = path.pose_of(1).eye - path.pose_of(0).eye;
+    for i in 1..path.frame_count() {
+        let d = path.pose_of(i).eye - path.pose_of(i - 1).eye;
+        assert!((d - step).length() < 1e-6, "frame {i}");
+    }
+}
