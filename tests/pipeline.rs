@@ -152,7 +152,9 @@ fn interrupt_before_start_writes_nothing_but_the_report() {
 }
 
 fn shipped(name: &str) -> Config {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(name);
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(name);
     config::load(Some(&p), &[]).unwrap().config
 }
 
@@ -178,7 +180,10 @@ fn shipped_flights_do_what_they_say() {
     assert!(n <= 240, "default flight is short: {n} frames");
     let r = d.cloud.radius;
     assert!(dist(&d, 0).0.z < -2.0 * r);
-    assert!((0..n).any(|i| dist(&d, i).0.length() < 0.3 * r), "through the cloud");
+    assert!(
+        (0..n).any(|i| dist(&d, i).0.length() < 0.3 * r),
+        "through the cloud"
+    );
     assert!(dist(&d, n - 1).0.z > 2.0 * r);
     assert!(d.output.video.as_deref() == Some("default.mp4"));
     // The inside flight never leaves the base sphere.

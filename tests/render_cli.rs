@@ -385,7 +385,7 @@ fn one_thread_gives_the_same_frames() {
     }
 }
 
-/// A flight long enough to interrupt: 40 frames at 200×150, level 7, on
+/// A flight long enough to interrupt: 100 frames at 200×150, level 7, on
 /// one thread.
 fn slow_config(dir: &Path, extra: &str) -> PathBuf {
     let text = format!(
@@ -396,7 +396,7 @@ path:
   fps: 10
   keyframes:
     - {{ t: 0.0, position: [0, 0, -3000], heading_deg: 0, pitch_deg: 0 }}
-    - {{ t: 3.9, position: [0, 0, -1500], heading_deg: 10, pitch_deg: 0 }}
+    - {{ t: 9.9, position: [0, 0, -1500], heading_deg: 10, pitch_deg: 0 }}
 pipeline: {{ channel_capacity: 2 }}
 output:
   dir: {}
@@ -440,7 +440,7 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let partial = exr_files(&out);
-    assert!(partial.len() < 40, "the run finished before it was killed");
+    assert!(partial.len() < 100, "the run finished before it was killed");
     // No incomplete file under a frame name, and no stray temporary files.
     for n in &partial {
         assert!(is_complete_exr(&out.join(n)), "{n} is incomplete");
@@ -460,11 +460,11 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
         stdout.contains(&format!("resumed: {} frames", partial.len())),
         "{stdout}"
     );
-    assert_eq!(exr_files(&out), names("slow", 1..=40));
+    assert_eq!(exr_files(&out), names("slow", 1..=100));
     let (_, rows) = csv(&out.join("timing.csv"));
     assert_eq!(
         rows.len(),
-        40 - partial.len(),
+        100 - partial.len(),
         "timing of the frames rendered now"
     );
 
@@ -472,7 +472,7 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
     let d2 = tempfile::tempdir().unwrap();
     let cfg2 = slow_config(d2.path(), "");
     ok(&render(&cfg2, &["--quiet"]));
-    for n in names("slow", 1..=40) {
+    for n in names("slow", 1..=100) {
         assert_eq!(
             without_render_time(&out.join(&n)),
             without_render_time(&d2.path().join("out").join(&n)),
@@ -507,7 +507,7 @@ fn sigint_during_exr_and_video_leaves_a_playable_video() {
     assert!(stderr.contains("interrupted"), "{stderr}");
     assert!(stdout.contains("timing:"), "summary printed: {stdout}");
     let written = exr_files(&out);
-    assert!(written.len() < 40, "finished before the signal");
+    assert!(written.len() < 100, "finished before the signal");
     for n in &written {
         assert!(is_complete_exr(&out.join(n)), "{n}");
     }
@@ -715,4 +715,98 @@ fn realtime_modes_report_lateness_and_drops() {
     assert_eq!(j["frames"].as_u64(), Some(20));
     assert!(j["late_frames"].as_u64().unwrap() > 0, "{j}");
     assert_eq!(j["dropped_frames"].as_array().unwrap().len(), 0);
+}
+
+/// The child processes of `pid` (from /proc).
+fn children(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|s| s.parse().ok())
+        .collect()
+}
+
+#[test]
+fn ffmpeg_killed_mid_run_is_reported_and_exrs_are_kept() {
+    assert_ffmpeg();
+    let d = tempfile::tempdir().unwrap();
+    let cfg = slow_config(d.path(), "  video: flight.mp4\n");
+    let out = d.path().join("out");
+    let mut child = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .arg("--quiet")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_frames(&out, 3, &mut child);
+    let ffmpeg = children(child.id());
+    assert_eq!(ffmpeg.len(), 1, "one ffmpeg child: {ffmpeg:?}");
+    assert!(Command::new("kill")
+        .args(["-9", &ffmpeg[0].to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("ffmpeg was killed by signal 9"), "{err}");
+    assert!(!err.to_lowercase().contains("broken pipe"), "{err}");
+    assert_eq!(
+        exr_files(&out),
+        names("slow", 1..=100),
+        "EXR sequence finished"
+    );
+    assert!(!out.join("flight.mp4").exists());
+    assert!(!out.join(".flight.partial.mp4").exists());
+}
+
+#[test]
+fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = slow_config(d.path(), "");
+    let out = d.path().join("out");
+    let mut child = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .arg("--quiet")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_frames(&out, 2, &mut child);
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("interrupted") && err.contains("--resume"),
+        "{err}"
+    );
+    assert!(out.join("timing.json").exists());
+
+    // Two signals: the second exits at once with 130.
+    let d = tempfile::tempdir().unwrap();
+    let cfg = slow_config(d.path(), "");
+    let out = d.path().join("out");
+    let mut child = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .arg("--quiet")
+        .spawn()
+        .unwrap();
+    wait_for_frames(&out, 2, &mut child);
+    let pid = child.id().to_string();
+    Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    std::thread::sleep(Duration::from_millis(5));
+    Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    let s = child.wait().unwrap();
+    assert_eq!(s.code(), Some(130), "the second signal exits at once");
+    for n in exr_files(&out) {
+        assert!(is_complete_exr(&out.join(&n)), "{n}");
+    }
 }
