@@ -17,7 +17,7 @@ cloud:
   wind: [4, 0, 1]
   evolution: 0.02
   child_scale: 0.58
-  jitter_deg: 30
+  jitter_deg: 45   # SPEC 3 says 30; 45 hides the five-direction pyramid (README)
   flatten: 0.5
   seed: 1
   visibility: 100

@@ -103,7 +103,9 @@ pub struct CloudConfig {
     pub levels: u32,
     /// Child radius / parent radius.
     pub child_scale: f64,
-    /// Largest random turn of a child direction, degrees.
+    /// Largest random turn of a child direction, degrees. Default 45, not
+    /// SPEC 3's 30: at 30 the five fixed directions show through as a
+    /// pyramid with a peak (see README); 45 reads as a rounded cumulus.
     pub jitter_deg: f64,
     /// Shortening of downward direction components, 0..1.
     pub flatten: f64,
@@ -124,7 +126,7 @@ impl Default for CloudConfig {
             radius: 1000.0,
             levels: 8,
             child_scale: 0.58,
-            jitter_deg: 30.0,
+            jitter_deg: 45.0,
             flatten: 0.5,
             seed: 1,
             visibility: 100.0,
@@ -1537,9 +1539,17 @@ mod tests {
             has(&e, parts);
             has(&e, &["from --set"]);
         }
-        // Angular allows up to 360.
-        let ok = ["camera.projection=angular", "camera.fov_x_deg=360"].map(String::from);
+        // Angular allows up to 360 across, and below 180 up and down.
+        let ok = [
+            "camera.projection=angular",
+            "camera.fov_x_deg=360",
+            "camera.fov_y_deg=120",
+        ]
+        .map(String::from);
         parse(DEFAULT_YAML, "d", &ok).unwrap();
+        let tall = ["camera.projection=angular", "camera.fov_x_deg=360"].map(String::from);
+        let e = parse(DEFAULT_YAML, "d", &tall).unwrap_err().to_string();
+        has(&e, &["camera.fov_y_deg", "(0, 180)"]);
         let bad = ["camera.projection=angular", "camera.fov_x_deg=361"].map(String::from);
         let e = parse(DEFAULT_YAML, "d", &bad).unwrap_err().to_string();
         has(&e, &["camera.fov_x_deg = 361", "(0, 360]"]);
