@@ -44,6 +44,9 @@ pub struct BenchArgs {
     /// Thread counts to measure (table1 preset).
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     pub threads: Vec<usize>,
+    /// Algorithms to measure (table1 preset).
+    #[arg(long, value_delimiter = ',', default_values = ["classic", "fast"])]
+    pub algorithms: Vec<crate::cli::AlgorithmArg>,
     /// Timed runs per measurement (after one warm-up).
     #[arg(long, default_value_t = 5)]
     pub runs: usize,
@@ -221,7 +224,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         Preset::Table1 => {
             for &level in &args.levels {
                 for &threads in &args.threads {
-                    for algorithm in [Algorithm::Classic, Algorithm::Fast] {
+                    for &algorithm in &args.algorithms {
+                        let algorithm = Algorithm::from(algorithm);
                         let mut config = base.clone();
                         config.cloud.levels = level;
                         let case = Case {

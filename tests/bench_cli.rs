@@ -1,0 +1,89 @@
+//! `cloudslice bench` through the real binary, on a tiny scene.
+
+use std::process::Command;
+
+#[test]
+fn bench_prints_table_and_writes_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_cloudslice"))
+        .args([
+            "bench",
+            "configs/table1.yaml",
+            "--set",
+            "image.width=64",
+            "--set",
+            "image.height=48",
+        ])
+        .args([
+            "--levels",
+            "2,3",
+            "--threads",
+            "1,2",
+            "--runs",
+            "2",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("paper ms") && stdout.contains("classic") && stdout.contains("fast"),
+        "{stdout}"
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2 * 2 * 2, "levels x threads x algorithms");
+    for key in [
+        "level",
+        "threads",
+        "width",
+        "height",
+        "algorithm",
+        "median_ms",
+        "min_ms",
+        "max_ms",
+        "runs",
+        "hits_per_pixel",
+        "spheres_tested",
+        "peak_rss_mib",
+    ] {
+        assert!(rows.iter().all(|r| r.get(key).is_some()), "missing {key}");
+    }
+    for r in rows {
+        assert_eq!(r["width"], 64);
+        assert_eq!(r["runs"], 2);
+        let (min, med, max) = (
+            r["min_ms"].as_f64().unwrap(),
+            r["median_ms"].as_f64().unwrap(),
+            r["max_ms"].as_f64().unwrap(),
+        );
+        assert!(min <= med && med <= max);
+    }
+    // Both algorithms see the same cloud: the same hits reach the compositing.
+    let composited = |alg: &str, level: u64| {
+        rows.iter()
+            .find(|r| r["algorithm"] == alg && r["level"] == level && r["threads"] == 1)
+            .map(|r| r["hits_composited"].as_u64().unwrap())
+            .unwrap()
+    };
+    assert_eq!(composited("fast", 3), composited("classic", 3));
+}
+
+#[test]
+fn bench_rejects_zero_runs() {
+    let out = Command::new(env!("CARGO_BIN_EXE_cloudslice"))
+        .args(["bench", "--runs", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--runs"), "{stderr}");
+}
