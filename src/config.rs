@@ -188,7 +188,7 @@ impl Default for RenderConfig {
             min_transmittance: 0.2,
             threads: 0,
             lod_pixel_fraction: None,
-            band_width: 16,
+            band_width: 32,
         }
     }
 }
@@ -1301,7 +1301,20 @@ mod tests {
     fn default_and_table1_load() {
         let c = load(None, &[]).unwrap();
         assert_eq!(c.name, "default");
-        assert_eq!(c.config, Config::default());
+        // The built-in file spells out the defaults, plus the default flight
+        // (path, animated cloud, video).
+        let d = Config::default();
+        assert_eq!(
+            (
+                &c.config.image,
+                &c.config.camera,
+                &c.config.render,
+                &c.config.shading
+            ),
+            (&d.image, &d.camera, &d.render, &d.shading)
+        );
+        assert_eq!(c.config.cloud.levels, d.cloud.levels);
+        assert!(c.config.path.keyframes.len() >= 2);
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/table1.yaml");
         let t = load(Some(&root), &[]).unwrap();
         assert_eq!(t.name, "table1");

@@ -38,6 +38,9 @@ use std::cell::RefCell;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FastOptions {
     /// Columns per band (the parallel unit and the unit of tree descent).
+    /// 32 by measurement (table1, level 8, instructions per frame: 16 → 32
+    /// −2.5%, 48 −3.6%); wider bands share more of the descent but leave
+    /// fewer units to balance across threads (25 at 800 px).
     pub band_width: u32,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
@@ -46,7 +49,7 @@ pub struct FastOptions {
 impl Default for FastOptions {
     fn default() -> Self {
         FastOptions {
-            band_width: 16,
+            band_width: 32,
             occlusion: true,
         }
     }
