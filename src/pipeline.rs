@@ -93,6 +93,8 @@ pub struct RunOptions {
     pub threads: Option<usize>,
     /// Frames rendered at once (see the module docs; 1 by default).
     pub render_workers: usize,
+    /// Writer threads for each file output (EXR, PNG); 1 by default.
+    pub file_writers: usize,
 }
 
 impl Default for RunOptions {
@@ -105,6 +107,7 @@ impl Default for RunOptions {
             ffmpeg: None,
             threads: None,
             render_workers: 1,
+            file_writers: 1,
         }
     }
 }
@@ -520,77 +523,89 @@ pub fn run(
         for &kind in &sinks {
             let (tx, rx) = bounded::<SinkMsg>(cap);
             sink_txs.push((kind, tx));
-            let ev_tx = ev_tx.clone();
-            let names = &names;
-            let failure = &failure;
-            let video_error = &video_error;
-            let writer = if kind == SinkKind::Video {
-                video_writer.take()
+            // File outputs may fan out over several writers (each file is
+            // independent, so no reassembly is needed after them); the
+            // video is one ordered stream.
+            let writers = if kind == SinkKind::Video {
+                1
             } else {
-                None
+                opts.file_writers.max(1)
             };
-            let fps = path.fps();
-            let sky = config.shading.sky_color;
-            let only_video = !file_outputs;
-            spawn_named(
-                s,
-                match kind {
-                    SinkKind::Exr => "sink-exr",
-                    SinkKind::Png => "sink-png",
-                    SinkKind::Video => "sink-video",
-                },
-                move || match kind {
-                    SinkKind::Video => {
-                        let Some(w) = writer else { return };
-                        if let Err(e) = video_sink(w, &rx, &ev_tx) {
-                            let _ = ev_tx.send(Event::SinkGone(SinkKind::Video));
-                            if only_video {
-                                failure.fail(PipelineError::Video(e));
-                            } else {
-                                eprintln!("warning: {e}\nwarning: the other outputs go on; the run will end with an error");
-                                *video_error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+            for k in 0..writers {
+                let rx = rx.clone();
+                let ev_tx = ev_tx.clone();
+                let names = &names;
+                let failure = &failure;
+                let video_error = &video_error;
+                let writer = if kind == SinkKind::Video {
+                    video_writer.take()
+                } else {
+                    None
+                };
+                let fps = path.fps();
+                let sky = config.shading.sky_color;
+                let only_video = !file_outputs;
+                spawn_named(
+                    s,
+                    &match kind {
+                        SinkKind::Exr => format!("sink-exr-{k}"),
+                        SinkKind::Png => format!("sink-png-{k}"),
+                        SinkKind::Video => "sink-video".to_string(),
+                    },
+                    move || match kind {
+                        SinkKind::Video => {
+                            let Some(w) = writer else { return };
+                            if let Err(e) = video_sink(w, &rx, &ev_tx) {
+                                let _ = ev_tx.send(Event::SinkGone(SinkKind::Video));
+                                if only_video {
+                                    failure.fail(PipelineError::Video(e));
+                                } else {
+                                    eprintln!("warning: {e}\nwarning: the other outputs go on; the run will end with an error");
+                                    *video_error.lock().unwrap_or_else(|p| p.into_inner()) =
+                                        Some(e);
+                                }
                             }
                         }
-                    }
-                    _ => {
-                        for msg in rx.iter() {
-                            let SinkMsg::Frame(f) = msg else { continue };
-                            let t0 = Instant::now();
-                            let r = if kind == SinkKind::Exr {
-                                let meta = FrameMeta {
-                                    frame: f.job.frame as u32,
-                                    time: f.job.time,
-                                    fps,
-                                    pose: f.job.pose,
-                                    render_ms: f.render_ms,
+                        _ => {
+                            for msg in rx.iter() {
+                                let SinkMsg::Frame(f) = msg else { continue };
+                                let t0 = Instant::now();
+                                let r = if kind == SinkKind::Exr {
+                                    let meta = FrameMeta {
+                                        frame: f.job.frame as u32,
+                                        time: f.job.time,
+                                        fps,
+                                        pose: f.job.pose,
+                                        render_ms: f.render_ms,
+                                    };
+                                    write_exr(&names.frame_path(f.job.frame, "exr"), &f.fb, &meta)
+                                } else {
+                                    write_png(&names.frame_path(f.job.frame, "png"), &f.fb, sky)
                                 };
-                                write_exr(&names.frame_path(f.job.frame, "exr"), &f.fb, &meta)
-                            } else {
-                                write_png(&names.frame_path(f.job.frame, "png"), &f.fb, sky)
-                            };
-                            let at = Instant::now();
-                            match r {
-                                Ok(()) => {
-                                    let _ = ev_tx.send(Event::Written {
-                                        seq: f.job.seq,
-                                        sink: kind,
-                                        ms: ms(at - t0),
-                                        at,
-                                    });
-                                }
-                                Err(source) => {
-                                    failure.fail(PipelineError::Output {
-                                        frame: f.job.frame,
-                                        source,
-                                    });
-                                    let _ = ev_tx.send(Event::SinkGone(kind));
-                                    return;
+                                let at = Instant::now();
+                                match r {
+                                    Ok(()) => {
+                                        let _ = ev_tx.send(Event::Written {
+                                            seq: f.job.seq,
+                                            sink: kind,
+                                            ms: ms(at - t0),
+                                            at,
+                                        });
+                                    }
+                                    Err(source) => {
+                                        failure.fail(PipelineError::Output {
+                                            frame: f.job.frame,
+                                            source,
+                                        });
+                                        let _ = ev_tx.send(Event::SinkGone(kind));
+                                        return;
+                                    }
                                 }
                             }
                         }
-                    }
-                },
-            );
+                    },
+                );
+            }
         }
 
         // Ordered reassembler: frames leave in `seq` order.
@@ -921,6 +936,9 @@ pub struct RenderArgs {
     /// Frames rendered at once (each uses the whole thread pool).
     #[arg(long, default_value_t = 1, hide = true)]
     pub render_workers: usize,
+    /// Writer threads per file output (EXR, PNG); default: one per 4 cores, at least 1.
+    #[arg(long, hide = true)]
+    pub file_writers: Option<usize>,
 }
 
 /// `--realtime` values.
@@ -945,6 +963,11 @@ pub fn command(a: &RenderArgs) -> anyhow::Result<()> {
     if a.render_workers == 0 || a.render_workers > 64 {
         anyhow::bail!("--render-workers {}: allowed 1..=64", a.render_workers);
     }
+    if let Some(n) = a.file_writers {
+        if n == 0 || n > 64 {
+            anyhow::bail!("--file-writers {n}: allowed 1..=64");
+        }
+    }
     let loaded = a.config.load()?;
     let interrupt = install_signal_handlers().context("cannot install the Ctrl-C handler")?;
     let opts = RunOptions {
@@ -963,6 +986,9 @@ pub fn command(a: &RenderArgs) -> anyhow::Result<()> {
         ffmpeg: a.ffmpeg.clone(),
         threads: a.threads,
         render_workers: a.render_workers,
+        file_writers: a.file_writers.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, |n| (n.get() / 4).clamp(1, 4))
+        }),
     };
     run(&loaded.config, &loaded.name, &opts, &interrupt)?;
     Ok(())

@@ -259,14 +259,20 @@ fn occlusion_is_exact() {
         for (occlusion, band_width) in [(false, 16), (true, 16), (true, 5), (true, 160)] {
             let r = Renderer::new(Algorithm::Fast, 2)
                 .unwrap()
-                .with_fast_options(FastOptions { band_width, occlusion });
+                .with_fast_options(FastOptions {
+                    band_width,
+                    occlusion,
+                });
             let (fb, stats) = r.render(&frame);
             images.push((fb, stats));
         }
         let (reference, full) = &images[0];
         for (fb, stats) in &images[1..] {
             assert!(fb == reference, "occlusion or band width changed the image");
-            assert!(stats.hits_computed < full.hits_computed, "occlusion saved nothing");
+            assert!(
+                stats.hits_computed < full.hits_computed,
+                "occlusion saved nothing"
+            );
         }
     }
 }

@@ -373,6 +373,8 @@ fn one_thread_gives_the_same_frames() {
             "1-10:2",
             "--render-workers",
             "2",
+            "--file-writers",
+            "3",
         ],
     ));
     for f in [1, 3, 5, 7, 9] {
