@@ -127,6 +127,14 @@ pub enum PipelineError {
         /// `output.start_number`.
         start: u64,
     },
+    /// The path spans more frames than one run may hold.
+    #[error("the flight path spans {frames} frames at path.fps, more than {max}; shorten it or pick frames with --frames")]
+    TooManyFrames {
+        /// Frames of the path.
+        frames: u64,
+        /// The limit.
+        max: usize,
+    },
     /// The output folder cannot be created or written (checked before frame 1).
     #[error("output folder `{}` cannot be written (checked before frame 1)", dir.display())]
     OutputDir {
@@ -321,7 +329,16 @@ pub fn plan_frames(
             }
             Ok(f)
         }
-        None => Ok((start..start + path.frame_count()).collect()),
+        None => {
+            let n = path.frame_count();
+            if n > crate::frames::MAX_FRAMES as u64 {
+                return Err(PipelineError::TooManyFrames {
+                    frames: n,
+                    max: crate::frames::MAX_FRAMES,
+                });
+            }
+            Ok((start..start + n).collect())
+        }
     }
 }
 
@@ -572,7 +589,7 @@ pub fn run(
                                 let t0 = Instant::now();
                                 let r = if kind == SinkKind::Exr {
                                     let meta = FrameMeta {
-                                        frame: f.job.frame as u32,
+                                        frame: u32::try_from(f.job.frame).unwrap_or(u32::MAX),
                                         time: f.job.time,
                                         fps,
                                         pose: f.job.pose,

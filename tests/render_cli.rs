@@ -812,3 +812,37 @@ fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
         assert!(is_complete_exr(&out.join(&n)), "{n}");
     }
 }
+
+#[test]
+fn odd_sizes_are_padded_for_yuv420p_and_huge_paths_are_refused() {
+    assert_ffmpeg();
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  video: odd.mov\n  exr: false\n");
+    ok(&render(
+        &cfg,
+        &[
+            "--quiet",
+            "--frames",
+            "1-2",
+            "--set",
+            "image.width=63",
+            "--set",
+            "image.height=47",
+        ],
+    ));
+    let probe = ffprobe(&d.path().join("out/odd.mov"));
+    assert_eq!(probe_field(&probe, "width"), "64");
+    assert_eq!(probe_field(&probe, "height"), "48");
+    assert_eq!(probe_field(&probe, "nb_read_frames"), "2");
+    // A path of 10^12 frames is an error, not an out-of-memory crash.
+    let o = render(
+        &cfg,
+        &["--set", "path.keyframes[2].t=1e9", "--set", "path.fps=1000"],
+    );
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("more than") && err.contains("--frames"),
+        "{err}"
+    );
+}
