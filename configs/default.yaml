@@ -1,8 +1,8 @@
 # cloudslice built-in default config (embedded in the binary).
 # Every field is documented in README.md; omitted fields take their defaults.
 image:
-  width: 640
-  height: 480
+  width: 800
+  height: 600
 camera:
   projection: pinhole
   fov_x_deg: 60
@@ -28,8 +28,9 @@ render:
 
 # The default flight of `cloudslice render` (issue 3): 6 s at 30 fps that
 # approaches the cloud, flies through it and out the other side. The cloud
-# drifts with the wind and billows (`evolution`). Sized (640x480, level 8,
-# 181 frames) to render in about a minute on a 2-core machine.
+# drifts with the wind and billows (`evolution`). 181 frames at 800x600,
+# level 8: about 35 s on a 2-core machine (EXR + video), well inside two
+# minutes.
 path:
   fps: 30
   keyframes:
