@@ -286,6 +286,10 @@ enum Event {
         ms: f64,
         at: Instant,
     },
+    /// A file of this frame could not be written: the frame is not done.
+    WriteFailed {
+        seq: usize,
+    },
     SinkGone(SinkKind),
 }
 
@@ -614,6 +618,7 @@ pub fn run(
                                             frame: f.job.frame,
                                             source,
                                         });
+                                        let _ = ev_tx.send(Event::WriteFailed { seq: f.job.seq });
                                         let _ = ev_tx.send(Event::SinkGone(kind));
                                         return;
                                     }
@@ -740,6 +745,9 @@ pub fn run(
                         p.last = p.last.max(at);
                         done.push(seq);
                     }
+                }
+                Event::WriteFailed { seq } => {
+                    pending.remove(&seq);
                 }
                 Event::SinkGone(kind) => {
                     live.retain(|&k| k != kind);

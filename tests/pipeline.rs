@@ -129,6 +129,11 @@ fn a_failing_sink_is_the_reported_cause() {
         ));
     }
     assert!(out.join("timing.json").exists());
+    let csv = std::fs::read_to_string(out.join("timing.csv")).unwrap();
+    assert!(
+        !csv.lines().any(|l| l.starts_with("4,")),
+        "frame 4 was not written, so it has no timing row:\n{csv}"
+    );
 }
 
 #[test]

@@ -158,6 +158,11 @@ fn exr_sequence_video_and_timing() {
     assert_ffmpeg();
     let d = tempfile::tempdir().unwrap();
     let cfg = small_config(d.path(), "  video: flight.mp4\n");
+    // A stale temporary file of a killed run and an old video: both replaced
+    // (ffmpeg runs with -y on the temporary name).
+    std::fs::create_dir_all(d.path().join("out")).unwrap();
+    std::fs::write(d.path().join("out/.flight.partial.mp4"), b"stale").unwrap();
+    std::fs::write(d.path().join("out/flight.mp4"), b"old").unwrap();
     let (stdout, _) = ok(&render(&cfg, &[]));
     assert!(stdout.contains("timing: 10 frames"), "{stdout}");
     assert!(stdout.contains("p99"), "{stdout}");
@@ -845,4 +850,31 @@ fn odd_sizes_are_padded_for_yuv420p_and_huge_paths_are_refused() {
         err.contains("more than") && err.contains("--frames"),
         "{err}"
     );
+}
+
+#[test]
+fn a_chatty_ffmpeg_does_not_hang_the_pipeline() {
+    let d = tempfile::tempdir().unwrap();
+    let fake = d.path().join("chatty-ffmpeg");
+    // 2 MB on stderr before reading anything (far beyond a pipe's buffer),
+    // then the raw frames into the output file (the last argument).
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\nfor last; do :; done\nyes 'frame= chatter' | head -c 2000000 >&2\ncat > \"$last\"\nexit 0\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let cfg = small_config(d.path(), "  video: flight.mkv\n");
+    let start = Instant::now();
+    ok(&render(
+        &cfg,
+        &["--quiet", "--ffmpeg", fake.to_str().unwrap()],
+    ));
+    assert!(start.elapsed() < Duration::from_secs(60));
+    // Renamed after exit 0; ten rgb24 frames of 64×48.
+    let len = std::fs::metadata(d.path().join("out/flight.mkv"))
+        .unwrap()
+        .len();
+    assert_eq!(len, 10 * 64 * 48 * 3);
 }
