@@ -685,8 +685,9 @@ fn unwritable_output_folder_fails_before_frame_one() {
 #[test]
 fn realtime_modes_report_lateness_and_drops() {
     let d = tempfile::tempdir().unwrap();
+    assert_ffmpeg();
     // 500 fps: far faster than this scene renders on one thread.
-    let cfg = slow_config(d.path(), "");
+    let cfg = slow_config(d.path(), "  video: rt.mkv\n");
     let o = render(
         &cfg,
         &[
@@ -708,6 +709,9 @@ fn realtime_modes_report_lateness_and_drops() {
     assert_eq!(frames + dropped, 60, "{j}");
     assert!(j["lateness_ms"]["max"].as_f64().is_some(), "{j}");
     assert_eq!(exr_files(&out).len(), frames);
+    // Dropped frames repeat the previous image: the video keeps its timing.
+    let probe = ffprobe(&out.join("rt.mkv"));
+    assert_eq!(probe_field(&probe, "nb_read_frames"), "60");
 
     let d = tempfile::tempdir().unwrap();
     let cfg = slow_config(d.path(), "");
