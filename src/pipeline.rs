@@ -29,16 +29,20 @@
 //!   written for what was done, and the run ends with an error (non-zero).
 //!   A second signal exits at once.
 //!
-//! **Granularity (frame vs band).** The unit that flows is a whole frame.
-//! The fast renderer already splits each frame into bands of columns and
-//! runs them on its rayon pool, with occlusion culling inside a band's
-//! front-to-back descent; a band is not a useful unit between threads here
-//! because every sink needs the whole frame (an EXR is written in one go,
-//! ffmpeg takes whole frames), so bands would only be reassembled again.
-//! Measured on the 2-core machine (see BENCHMARKS.md/README): with rayon
-//! bands inside, one frame at a time keeps both cores busy; `render_workers
-//! = 2` (two frames at once on the same pool) was compared and gave no
-//! throughput gain while doubling latency, so the default is 1.
+//! **Granularity (frame vs band).** The unit that flows is a whole frame,
+//! chosen by measurement (BENCHMARKS.md, 800×600, level 8, 2 cores): the
+//! fast renderer already splits each frame into bands of columns on its
+//! rayon pool (with occlusion culling inside a band's front-to-back
+//! descent), and running this pipeline with no outputs sustains exactly
+//! the renderer's own rate (16.8 fps for a mean render of 59.6 ms), so
+//! there is no per-frame overhead for bands to amortise, while every sink
+//! needs the whole frame (an EXR is written in one go, ffmpeg takes whole
+//! frames) and bands would only be reassembled again. Two frames at once
+//! on the same pool (`render_workers = 2`) measured 5.5 fps against 7.6
+//! fps for one, with twice the latency, so the default is 1. File outputs
+//! may use several writer threads (`file_writers`): no gain on 2 cores,
+//! where the EXR encoder (~56 ms a frame on one core) already runs beside
+//! the renderer.
 //!
 //! **Stage timing.** The fast renderer fuses classification, intersection
 //! and compositing in one call (it composites during the descent so that
