@@ -392,6 +392,12 @@ pub fn run(
             warn("--resume has no frame files to check (output.exr and output.png are off); rendering every frame".into());
         }
     }
+    let threads = opts.threads.unwrap_or(config.render.threads);
+    let renderer =
+        Renderer::new(config.render.algorithm, threads)?.with_fast_options(FastOptions {
+            band_width: config.render.band_width,
+            ..FastOptions::default()
+        });
     let mut video_writer = None;
     if let Some(v) = &out.video {
         let video_path = names.file(v);
@@ -422,12 +428,6 @@ pub fn run(
         }
     }
 
-    let threads = opts.threads.unwrap_or(config.render.threads);
-    let renderer =
-        Renderer::new(config.render.algorithm, threads)?.with_fast_options(FastOptions {
-            band_width: config.render.band_width,
-            ..FastOptions::default()
-        });
     let scene = config.scene();
     let cap = config.pipeline.channel_capacity.max(1);
     let planned = frames.len();
