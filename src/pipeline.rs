@@ -60,6 +60,7 @@ use crate::output::video::{find_ffmpeg, VideoError, VideoOptions, VideoWriter};
 use crate::output::{is_complete_exr, write_exr, write_png, FrameMeta, OutputError};
 use crate::path::{FlightPath, PathError};
 use crate::render::{RenderError, Renderer};
+use crate::scene::RenderStats;
 use crate::timing::{FrameTiming, RealtimeMode, Summary, TimingLog};
 use crossbeam_channel::{bounded, unbounded, Receiver, Sender};
 use std::collections::{BTreeMap, HashMap};
@@ -233,6 +234,7 @@ struct RenderedFrame {
     fb: FrameBuffer,
     render_ms: f64,
     lateness_ms: Option<f64>,
+    stats: RenderStats,
 }
 
 /// The render stage's output.
@@ -282,6 +284,7 @@ enum Event {
         render_ms: f64,
         created: Instant,
         lateness_ms: Option<f64>,
+        stats: RenderStats,
     },
     Dropped(u64),
     Written {
@@ -522,7 +525,7 @@ pub fn run(
                     } else {
                         let setup = scene.frame(job.pose, job.time);
                         let t0 = Instant::now();
-                        let (fb, _stats) = renderer.render(&setup);
+                        let (fb, stats) = renderer.render(&setup);
                         let done = Instant::now();
                         let lateness_ms = job
                             .slot
@@ -532,6 +535,7 @@ pub fn run(
                             fb,
                             render_ms: ms(done - t0),
                             lateness_ms,
+                            stats,
                         }))
                     };
                     if ren_tx.send(msg).is_err() {
@@ -658,6 +662,7 @@ pub fn run(
                                 render_ms: f.render_ms,
                                 created: f.job.created,
                                 lateness_ms: f.lateness_ms,
+                                stats: f.stats,
                             });
                             SinkMsg::Frame(f)
                         }
@@ -711,6 +716,7 @@ pub fn run(
                     render_ms,
                     created,
                     lateness_ms,
+                    stats,
                 } => {
                     let now = Instant::now();
                     pending.insert(
@@ -726,6 +732,7 @@ pub fn run(
                                 frame_ms: 0.0,
                                 latency_ms: 0.0,
                                 lateness_ms,
+                                stats,
                             },
                             created,
                             last: now,

@@ -41,6 +41,8 @@ pub struct FrameTiming {
     pub latency_ms: f64,
     /// Real-time mode: how late the render finished past its slot, ms.
     pub lateness_ms: Option<f64>,
+    /// The renderer's work counters for this frame.
+    pub stats: crate::scene::RenderStats,
 }
 
 impl FrameTiming {
@@ -242,12 +244,12 @@ impl TimingLog {
     /// not written.
     pub fn write_csv(&self, path: &Path, budget_ms: f64) -> std::io::Result<()> {
         let mut s = String::from(
-            "frame,time_s,render_ms,exr_ms,png_ms,video_ms,frame_ms,latency_ms,over_budget,lateness_ms\n",
+            "frame,time_s,render_ms,exr_ms,png_ms,video_ms,frame_ms,latency_ms,over_budget,lateness_ms,spheres_tested,hits_computed,hits_composited,subtrees_culled\n",
         );
         let opt = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
         for x in &self.frames {
             s.push_str(&format!(
-                "{},{:.6},{:.6},{},{},{},{:.6},{:.6},{},{}\n",
+                "{},{:.6},{:.6},{},{},{},{:.6},{:.6},{},{},{},{},{},{}\n",
                 x.frame,
                 x.time,
                 x.render_ms,
@@ -258,6 +260,10 @@ impl TimingLog {
                 x.latency_ms,
                 x.over(budget_ms) as u8,
                 opt(x.lateness_ms),
+                x.stats.spheres_tested,
+                x.stats.hits_computed,
+                x.stats.hits_composited,
+                x.stats.subtrees_culled,
             ));
         }
         write_atomic(path, s.as_bytes())
@@ -471,6 +477,7 @@ mod tests {
             frame_ms: ms + 1.0,
             latency_ms: ms + 2.0,
             lateness_ms: None,
+            stats: Default::default(),
         }
     }
 

@@ -235,6 +235,7 @@ fn exr_sequence_video_and_timing() {
         column(&h, &rows, "frame"),
         (1..=10).map(|x| x as f64).collect::<Vec<_>>()
     );
+    assert!(column(&h, &rows, "spheres_tested").iter().all(|&x| x > 0.0));
     let frame_ms = column(&h, &rows, "frame_ms");
     let render_ms = column(&h, &rows, "render_ms");
     let exr_ms = column(&h, &rows, "exr_ms");
