@@ -449,19 +449,24 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
     child.wait().unwrap();
     let partial = exr_files(&out);
     assert!(partial.len() < 100, "the run finished before it was killed");
-    // No incomplete file under a frame name, and no stray temporary files.
+    // No incomplete file under a frame name.
     for n in &partial {
         assert!(is_complete_exr(&out.join(n)), "{n} is incomplete");
     }
-    let others: Vec<_> = std::fs::read_dir(&out)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| !n.ends_with(".exr"))
-        .collect();
-    assert!(
-        others.iter().all(|n| n.starts_with("timing.")),
-        "{others:?}"
-    );
+    // Temporary files are unnamed (O_TMPFILE) while being written; a kill in
+    // the instant between linking the finished file and renaming it leaves a
+    // hidden `.slow.NNNN.exr.XXXXXX`, which is then already complete.
+    for e in std::fs::read_dir(&out).unwrap() {
+        let n = e.unwrap().file_name().to_string_lossy().into_owned();
+        if n.ends_with(".exr") || n.starts_with("timing.") {
+            continue;
+        }
+        assert!(
+            n.starts_with(".slow.") && n.contains(".exr."),
+            "stray file {n}"
+        );
+        assert!(is_complete_exr(&out.join(&n)), "{n} is incomplete");
+    }
 
     let (stdout, _) = ok(&render(&cfg, &["--resume"]));
     assert!(
