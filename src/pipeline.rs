@@ -316,6 +316,11 @@ impl Failure {
     }
 }
 
+/// A duration of `s` seconds, clamped to [0, one year] (never panics).
+fn secs(s: f64) -> Duration {
+    Duration::try_from_secs_f64(s.clamp(0.0, 3.2e7)).unwrap_or(Duration::ZERO)
+}
+
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
@@ -434,7 +439,7 @@ pub fn run(
     let scene = config.scene();
     let cap = config.pipeline.channel_capacity.max(1);
     let planned = frames.len();
-    let period = Duration::from_secs_f64(1.0 / path.fps());
+    let period = secs(1.0 / path.fps());
     let realtime = opts.realtime;
     let failure = Failure {
         abort: AtomicBool::new(false),
@@ -480,9 +485,8 @@ pub fn run(
                 }
                 let index = frame - start_number;
                 let time = path_ref.time_of(index);
-                let slot = (realtime != RealtimeMode::Off).then(|| {
-                    run_start + Duration::from_secs_f64((time - t_first.unwrap_or(time)).max(0.0))
-                });
+                let slot = (realtime != RealtimeMode::Off)
+                    .then(|| run_start + secs(time - t_first.unwrap_or(time)));
                 if let Some(slot) = slot {
                     while Instant::now() < slot {
                         if stopping_ref() {
