@@ -500,17 +500,21 @@ fn sigint_during_exr_and_video_leaves_a_playable_video() {
     let d = tempfile::tempdir().unwrap();
     let cfg = slow_config(d.path(), "  video: flight.mkv\n");
     let out = d.path().join("out");
+    // In a process group of its own, signalled as a whole, as a terminal's
+    // Ctrl-C does: ffmpeg must not get the SIGINT (its own group).
+    use std::os::unix::process::CommandExt as _;
     let mut child = Command::new(BIN)
         .arg("render")
         .arg(&cfg)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
+        .process_group(0)
         .spawn()
         .unwrap();
     wait_for_frames(&out, 4, &mut child);
-    let pid = child.id().to_string();
+    let group = format!("-{}", child.id());
     assert!(Command::new("kill")
-        .args(["-INT", &pid])
+        .args(["-INT", "--", &group])
         .status()
         .unwrap()
         .success());
