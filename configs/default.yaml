@@ -28,8 +28,9 @@ render:
 
 # The default flight of `cloudslice render` (issue 3): 6 s at 30 fps that
 # approaches the cloud, flies through it and out the other side. The cloud
-# drifts with the wind and billows (`evolution`). Sized to render in well
-# under two minutes on a 2-core machine.
+# drifts with the wind and billows (`evolution`). 181 frames at 800x600,
+# level 8: about 35 s on a 2-core machine (EXR + video), well inside two
+# minutes.
 path:
   fps: 30
   keyframes:

@@ -29,16 +29,20 @@
 //!   written for what was done, and the run ends with an error (non-zero).
 //!   A second signal exits at once.
 //!
-//! **Granularity (frame vs band).** The unit that flows is a whole frame.
-//! The fast renderer already splits each frame into bands of columns and
-//! runs them on its rayon pool, with occlusion culling inside a band's
-//! front-to-back descent; a band is not a useful unit between threads here
-//! because every sink needs the whole frame (an EXR is written in one go,
-//! ffmpeg takes whole frames), so bands would only be reassembled again.
-//! Measured on the 2-core machine (see BENCHMARKS.md/README): with rayon
-//! bands inside, one frame at a time keeps both cores busy; `render_workers
-//! = 2` (two frames at once on the same pool) was compared and gave no
-//! throughput gain while doubling latency, so the default is 1.
+//! **Granularity (frame vs band).** The unit that flows is a whole frame,
+//! chosen by measurement (BENCHMARKS.md, 800×600, level 8, 2 cores): the
+//! fast renderer already splits each frame into bands of columns on its
+//! rayon pool (with occlusion culling inside a band's front-to-back
+//! descent), and running this pipeline with no outputs sustains exactly
+//! the renderer's own rate (16.8 fps for a mean render of 59.6 ms), so
+//! there is no per-frame overhead for bands to amortise, while every sink
+//! needs the whole frame (an EXR is written in one go, ffmpeg takes whole
+//! frames) and bands would only be reassembled again. Two frames at once
+//! on the same pool (`render_workers = 2`) measured 5.5 fps against 7.6
+//! fps for one, with twice the latency, so the default is 1. File outputs
+//! may use several writer threads (`file_writers`): no gain on 2 cores,
+//! where the EXR encoder (~56 ms a frame on one core) already runs beside
+//! the renderer.
 //!
 //! **Stage timing.** The fast renderer fuses classification, intersection
 //! and compositing in one call (it composites during the descent so that
@@ -56,6 +60,7 @@ use crate::output::video::{find_ffmpeg, VideoError, VideoOptions, VideoWriter};
 use crate::output::{is_complete_exr, write_exr, write_png, FrameMeta, OutputError};
 use crate::path::{FlightPath, PathError};
 use crate::render::{RenderError, Renderer};
+use crate::scene::RenderStats;
 use crate::timing::{FrameTiming, RealtimeMode, Summary, TimingLog};
 use crossbeam_channel::{bounded, unbounded, Receiver, Sender};
 use std::collections::{BTreeMap, HashMap};
@@ -93,6 +98,8 @@ pub struct RunOptions {
     pub threads: Option<usize>,
     /// Frames rendered at once (see the module docs; 1 by default).
     pub render_workers: usize,
+    /// Writer threads for each file output (EXR, PNG); 1 by default.
+    pub file_writers: usize,
 }
 
 impl Default for RunOptions {
@@ -105,6 +112,7 @@ impl Default for RunOptions {
             ffmpeg: None,
             threads: None,
             render_workers: 1,
+            file_writers: 1,
         }
     }
 }
@@ -123,6 +131,14 @@ pub enum PipelineError {
         frame: u64,
         /// `output.start_number`.
         start: u64,
+    },
+    /// The path spans more frames than one run may hold.
+    #[error("the flight path spans {frames} frames at path.fps, more than {max}; shorten it or pick frames with --frames")]
+    TooManyFrames {
+        /// Frames of the path.
+        frames: u64,
+        /// The limit.
+        max: usize,
     },
     /// The output folder cannot be created or written (checked before frame 1).
     #[error("output folder `{}` cannot be written (checked before frame 1)", dir.display())]
@@ -218,6 +234,7 @@ struct RenderedFrame {
     fb: FrameBuffer,
     render_ms: f64,
     lateness_ms: Option<f64>,
+    stats: RenderStats,
 }
 
 /// The render stage's output.
@@ -267,6 +284,7 @@ enum Event {
         render_ms: f64,
         created: Instant,
         lateness_ms: Option<f64>,
+        stats: RenderStats,
     },
     Dropped(u64),
     Written {
@@ -274,6 +292,10 @@ enum Event {
         sink: SinkKind,
         ms: f64,
         at: Instant,
+    },
+    /// A file of this frame could not be written: the frame is not done.
+    WriteFailed {
+        seq: usize,
     },
     SinkGone(SinkKind),
 }
@@ -292,6 +314,11 @@ impl Failure {
         }
         self.abort.store(true, Ordering::SeqCst);
     }
+}
+
+/// A duration of `s` seconds, clamped to [0, one year] (never panics).
+fn secs(s: f64) -> Duration {
+    Duration::try_from_secs_f64(s.clamp(0.0, 3.2e7)).unwrap_or(Duration::ZERO)
 }
 
 fn ms(d: Duration) -> f64 {
@@ -318,7 +345,16 @@ pub fn plan_frames(
             }
             Ok(f)
         }
-        None => Ok((start..start + path.frame_count()).collect()),
+        None => {
+            let n = path.frame_count();
+            if n > crate::frames::MAX_FRAMES as u64 {
+                return Err(PipelineError::TooManyFrames {
+                    frames: n,
+                    max: crate::frames::MAX_FRAMES,
+                });
+            }
+            Ok((start..start + n).collect())
+        }
     }
 }
 
@@ -364,6 +400,12 @@ pub fn run(
             warn("--resume has no frame files to check (output.exr and output.png are off); rendering every frame".into());
         }
     }
+    let threads = opts.threads.unwrap_or(config.render.threads);
+    let renderer =
+        Renderer::new(config.render.algorithm, threads)?.with_fast_options(FastOptions {
+            band_width: config.render.band_width,
+            ..FastOptions::default()
+        });
     let mut video_writer = None;
     if let Some(v) = &out.video {
         let video_path = names.file(v);
@@ -394,16 +436,10 @@ pub fn run(
         }
     }
 
-    let threads = opts.threads.unwrap_or(config.render.threads);
-    let renderer =
-        Renderer::new(config.render.algorithm, threads)?.with_fast_options(FastOptions {
-            band_width: config.render.band_width,
-            ..FastOptions::default()
-        });
     let scene = config.scene();
     let cap = config.pipeline.channel_capacity.max(1);
     let planned = frames.len();
-    let period = Duration::from_secs_f64(1.0 / path.fps());
+    let period = secs(1.0 / path.fps());
     let realtime = opts.realtime;
     let failure = Failure {
         abort: AtomicBool::new(false),
@@ -449,9 +485,8 @@ pub fn run(
                 }
                 let index = frame - start_number;
                 let time = path_ref.time_of(index);
-                let slot = (realtime != RealtimeMode::Off).then(|| {
-                    run_start + Duration::from_secs_f64((time - t_first.unwrap_or(time)).max(0.0))
-                });
+                let slot = (realtime != RealtimeMode::Off)
+                    .then(|| run_start + secs(time - t_first.unwrap_or(time)));
                 if let Some(slot) = slot {
                     while Instant::now() < slot {
                         if stopping_ref() {
@@ -494,7 +529,7 @@ pub fn run(
                     } else {
                         let setup = scene.frame(job.pose, job.time);
                         let t0 = Instant::now();
-                        let (fb, _stats) = renderer.render(&setup);
+                        let (fb, stats) = renderer.render(&setup);
                         let done = Instant::now();
                         let lateness_ms = job
                             .slot
@@ -504,6 +539,7 @@ pub fn run(
                             fb,
                             render_ms: ms(done - t0),
                             lateness_ms,
+                            stats,
                         }))
                     };
                     if ren_tx.send(msg).is_err() {
@@ -520,77 +556,90 @@ pub fn run(
         for &kind in &sinks {
             let (tx, rx) = bounded::<SinkMsg>(cap);
             sink_txs.push((kind, tx));
-            let ev_tx = ev_tx.clone();
-            let names = &names;
-            let failure = &failure;
-            let video_error = &video_error;
-            let writer = if kind == SinkKind::Video {
-                video_writer.take()
+            // File outputs may fan out over several writers (each file is
+            // independent, so no reassembly is needed after them); the
+            // video is one ordered stream.
+            let writers = if kind == SinkKind::Video {
+                1
             } else {
-                None
+                opts.file_writers.max(1)
             };
-            let fps = path.fps();
-            let sky = config.shading.sky_color;
-            let only_video = !file_outputs;
-            spawn_named(
-                s,
-                match kind {
-                    SinkKind::Exr => "sink-exr",
-                    SinkKind::Png => "sink-png",
-                    SinkKind::Video => "sink-video",
-                },
-                move || match kind {
-                    SinkKind::Video => {
-                        let Some(w) = writer else { return };
-                        if let Err(e) = video_sink(w, &rx, &ev_tx) {
-                            let _ = ev_tx.send(Event::SinkGone(SinkKind::Video));
-                            if only_video {
-                                failure.fail(PipelineError::Video(e));
-                            } else {
-                                eprintln!("warning: {e}\nwarning: the other outputs go on; the run will end with an error");
-                                *video_error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+            for k in 0..writers {
+                let rx = rx.clone();
+                let ev_tx = ev_tx.clone();
+                let names = &names;
+                let failure = &failure;
+                let video_error = &video_error;
+                let writer = if kind == SinkKind::Video {
+                    video_writer.take()
+                } else {
+                    None
+                };
+                let fps = path.fps();
+                let sky = config.shading.sky_color;
+                let only_video = !file_outputs;
+                spawn_named(
+                    s,
+                    &match kind {
+                        SinkKind::Exr => format!("sink-exr-{k}"),
+                        SinkKind::Png => format!("sink-png-{k}"),
+                        SinkKind::Video => "sink-video".to_string(),
+                    },
+                    move || match kind {
+                        SinkKind::Video => {
+                            let Some(w) = writer else { return };
+                            if let Err(e) = video_sink(w, &rx, &ev_tx) {
+                                let _ = ev_tx.send(Event::SinkGone(SinkKind::Video));
+                                if only_video {
+                                    failure.fail(PipelineError::Video(e));
+                                } else {
+                                    eprintln!("warning: {e}\nwarning: the other outputs go on; the run will end with an error");
+                                    *video_error.lock().unwrap_or_else(|p| p.into_inner()) =
+                                        Some(e);
+                                }
                             }
                         }
-                    }
-                    _ => {
-                        for msg in rx.iter() {
-                            let SinkMsg::Frame(f) = msg else { continue };
-                            let t0 = Instant::now();
-                            let r = if kind == SinkKind::Exr {
-                                let meta = FrameMeta {
-                                    frame: f.job.frame as u32,
-                                    time: f.job.time,
-                                    fps,
-                                    pose: f.job.pose,
-                                    render_ms: f.render_ms,
+                        _ => {
+                            for msg in rx.iter() {
+                                let SinkMsg::Frame(f) = msg else { continue };
+                                let t0 = Instant::now();
+                                let r = if kind == SinkKind::Exr {
+                                    let meta = FrameMeta {
+                                        frame: u32::try_from(f.job.frame).unwrap_or(u32::MAX),
+                                        time: f.job.time,
+                                        fps,
+                                        pose: f.job.pose,
+                                        render_ms: f.render_ms,
+                                    };
+                                    write_exr(&names.frame_path(f.job.frame, "exr"), &f.fb, &meta)
+                                } else {
+                                    write_png(&names.frame_path(f.job.frame, "png"), &f.fb, sky)
                                 };
-                                write_exr(&names.frame_path(f.job.frame, "exr"), &f.fb, &meta)
-                            } else {
-                                write_png(&names.frame_path(f.job.frame, "png"), &f.fb, sky)
-                            };
-                            let at = Instant::now();
-                            match r {
-                                Ok(()) => {
-                                    let _ = ev_tx.send(Event::Written {
-                                        seq: f.job.seq,
-                                        sink: kind,
-                                        ms: ms(at - t0),
-                                        at,
-                                    });
-                                }
-                                Err(source) => {
-                                    failure.fail(PipelineError::Output {
-                                        frame: f.job.frame,
-                                        source,
-                                    });
-                                    let _ = ev_tx.send(Event::SinkGone(kind));
-                                    return;
+                                let at = Instant::now();
+                                match r {
+                                    Ok(()) => {
+                                        let _ = ev_tx.send(Event::Written {
+                                            seq: f.job.seq,
+                                            sink: kind,
+                                            ms: ms(at - t0),
+                                            at,
+                                        });
+                                    }
+                                    Err(source) => {
+                                        failure.fail(PipelineError::Output {
+                                            frame: f.job.frame,
+                                            source,
+                                        });
+                                        let _ = ev_tx.send(Event::WriteFailed { seq: f.job.seq });
+                                        let _ = ev_tx.send(Event::SinkGone(kind));
+                                        return;
+                                    }
                                 }
                             }
                         }
-                    }
-                },
-            );
+                    },
+                );
+            }
         }
 
         // Ordered reassembler: frames leave in `seq` order.
@@ -617,6 +666,7 @@ pub fn run(
                                 render_ms: f.render_ms,
                                 created: f.job.created,
                                 lateness_ms: f.lateness_ms,
+                                stats: f.stats,
                             });
                             SinkMsg::Frame(f)
                         }
@@ -670,6 +720,7 @@ pub fn run(
                     render_ms,
                     created,
                     lateness_ms,
+                    stats,
                 } => {
                     let now = Instant::now();
                     pending.insert(
@@ -685,6 +736,7 @@ pub fn run(
                                 frame_ms: 0.0,
                                 latency_ms: 0.0,
                                 lateness_ms,
+                                stats,
                             },
                             created,
                             last: now,
@@ -708,6 +760,9 @@ pub fn run(
                         p.last = p.last.max(at);
                         done.push(seq);
                     }
+                }
+                Event::WriteFailed { seq } => {
+                    pending.remove(&seq);
                 }
                 Event::SinkGone(kind) => {
                     live.retain(|&k| k != kind);
@@ -921,6 +976,9 @@ pub struct RenderArgs {
     /// Frames rendered at once (each uses the whole thread pool).
     #[arg(long, default_value_t = 1, hide = true)]
     pub render_workers: usize,
+    /// Writer threads per file output (EXR, PNG); default: one per 4 cores, at least 1.
+    #[arg(long, hide = true)]
+    pub file_writers: Option<usize>,
 }
 
 /// `--realtime` values.
@@ -945,6 +1003,11 @@ pub fn command(a: &RenderArgs) -> anyhow::Result<()> {
     if a.render_workers == 0 || a.render_workers > 64 {
         anyhow::bail!("--render-workers {}: allowed 1..=64", a.render_workers);
     }
+    if let Some(n) = a.file_writers {
+        if n == 0 || n > 64 {
+            anyhow::bail!("--file-writers {n}: allowed 1..=64");
+        }
+    }
     let loaded = a.config.load()?;
     let interrupt = install_signal_handlers().context("cannot install the Ctrl-C handler")?;
     let opts = RunOptions {
@@ -963,6 +1026,9 @@ pub fn command(a: &RenderArgs) -> anyhow::Result<()> {
         ffmpeg: a.ffmpeg.clone(),
         threads: a.threads,
         render_workers: a.render_workers,
+        file_writers: a.file_writers.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, |n| (n.get() / 4).clamp(1, 4))
+        }),
     };
     run(&loaded.config, &loaded.name, &opts, &interrupt)?;
     Ok(())

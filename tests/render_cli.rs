@@ -158,6 +158,11 @@ fn exr_sequence_video_and_timing() {
     assert_ffmpeg();
     let d = tempfile::tempdir().unwrap();
     let cfg = small_config(d.path(), "  video: flight.mp4\n");
+    // A stale temporary file of a killed run and an old video: both replaced
+    // (ffmpeg runs with -y on the temporary name).
+    std::fs::create_dir_all(d.path().join("out")).unwrap();
+    std::fs::write(d.path().join("out/.flight.partial.mp4"), b"stale").unwrap();
+    std::fs::write(d.path().join("out/flight.mp4"), b"old").unwrap();
     let (stdout, _) = ok(&render(&cfg, &[]));
     assert!(stdout.contains("timing: 10 frames"), "{stdout}");
     assert!(stdout.contains("p99"), "{stdout}");
@@ -230,6 +235,7 @@ fn exr_sequence_video_and_timing() {
         column(&h, &rows, "frame"),
         (1..=10).map(|x| x as f64).collect::<Vec<_>>()
     );
+    assert!(column(&h, &rows, "spheres_tested").iter().all(|&x| x > 0.0));
     let frame_ms = column(&h, &rows, "frame_ms");
     let render_ms = column(&h, &rows, "render_ms");
     let exr_ms = column(&h, &rows, "exr_ms");
@@ -373,6 +379,8 @@ fn one_thread_gives_the_same_frames() {
             "1-10:2",
             "--render-workers",
             "2",
+            "--file-writers",
+            "3",
         ],
     ));
     for f in [1, 3, 5, 7, 9] {
@@ -441,19 +449,24 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
     child.wait().unwrap();
     let partial = exr_files(&out);
     assert!(partial.len() < 100, "the run finished before it was killed");
-    // No incomplete file under a frame name, and no stray temporary files.
+    // No incomplete file under a frame name.
     for n in &partial {
         assert!(is_complete_exr(&out.join(n)), "{n} is incomplete");
     }
-    let others: Vec<_> = std::fs::read_dir(&out)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| !n.ends_with(".exr"))
-        .collect();
-    assert!(
-        others.iter().all(|n| n.starts_with("timing.")),
-        "{others:?}"
-    );
+    // Temporary files are unnamed (O_TMPFILE) while being written; a kill in
+    // the instant between linking the finished file and renaming it leaves a
+    // hidden `.slow.NNNN.exr.XXXXXX`, which is then already complete.
+    for e in std::fs::read_dir(&out).unwrap() {
+        let n = e.unwrap().file_name().to_string_lossy().into_owned();
+        if n.ends_with(".exr") || n.starts_with("timing.") {
+            continue;
+        }
+        assert!(
+            n.starts_with(".slow.") && n.contains(".exr."),
+            "stray file {n}"
+        );
+        assert!(is_complete_exr(&out.join(&n)), "{n} is incomplete");
+    }
 
     let (stdout, _) = ok(&render(&cfg, &["--resume"]));
     assert!(
@@ -487,17 +500,21 @@ fn sigint_during_exr_and_video_leaves_a_playable_video() {
     let d = tempfile::tempdir().unwrap();
     let cfg = slow_config(d.path(), "  video: flight.mkv\n");
     let out = d.path().join("out");
+    // In a process group of its own, signalled as a whole, as a terminal's
+    // Ctrl-C does: ffmpeg must not get the SIGINT (its own group).
+    use std::os::unix::process::CommandExt as _;
     let mut child = Command::new(BIN)
         .arg("render")
         .arg(&cfg)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
+        .process_group(0)
         .spawn()
         .unwrap();
     wait_for_frames(&out, 4, &mut child);
-    let pid = child.id().to_string();
+    let group = format!("-{}", child.id());
     assert!(Command::new("kill")
-        .args(["-INT", &pid])
+        .args(["-INT", "--", &group])
         .status()
         .unwrap()
         .success());
@@ -678,8 +695,9 @@ fn unwritable_output_folder_fails_before_frame_one() {
 #[test]
 fn realtime_modes_report_lateness_and_drops() {
     let d = tempfile::tempdir().unwrap();
+    assert_ffmpeg();
     // 500 fps: far faster than this scene renders on one thread.
-    let cfg = slow_config(d.path(), "");
+    let cfg = slow_config(d.path(), "  video: rt.mkv\n");
     let o = render(
         &cfg,
         &[
@@ -701,6 +719,9 @@ fn realtime_modes_report_lateness_and_drops() {
     assert_eq!(frames + dropped, 60, "{j}");
     assert!(j["lateness_ms"]["max"].as_f64().is_some(), "{j}");
     assert_eq!(exr_files(&out).len(), frames);
+    // Dropped frames repeat the previous image: the video keeps its timing.
+    let probe = ffprobe(&out.join("rt.mkv"));
+    assert_eq!(probe_field(&probe, "nb_read_frames"), "60");
 
     let d = tempfile::tempdir().unwrap();
     let cfg = slow_config(d.path(), "");
@@ -809,4 +830,65 @@ fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
     for n in exr_files(&out) {
         assert!(is_complete_exr(&out.join(&n)), "{n}");
     }
+}
+
+#[test]
+fn odd_sizes_are_padded_for_yuv420p_and_huge_paths_are_refused() {
+    assert_ffmpeg();
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  video: odd.mov\n  exr: false\n");
+    ok(&render(
+        &cfg,
+        &[
+            "--quiet",
+            "--frames",
+            "1-2",
+            "--set",
+            "image.width=63",
+            "--set",
+            "image.height=47",
+        ],
+    ));
+    let probe = ffprobe(&d.path().join("out/odd.mov"));
+    assert_eq!(probe_field(&probe, "width"), "64");
+    assert_eq!(probe_field(&probe, "height"), "48");
+    assert_eq!(probe_field(&probe, "nb_read_frames"), "2");
+    // A path of 10^12 frames is an error, not an out-of-memory crash.
+    let o = render(
+        &cfg,
+        &["--set", "path.keyframes[2].t=1e9", "--set", "path.fps=1000"],
+    );
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("more than") && err.contains("--frames"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_chatty_ffmpeg_does_not_hang_the_pipeline() {
+    let d = tempfile::tempdir().unwrap();
+    let fake = d.path().join("chatty-ffmpeg");
+    // 2 MB on stderr before reading anything (far beyond a pipe's buffer),
+    // then the raw frames into the output file (the last argument).
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\nfor last; do :; done\nyes 'frame= chatter' | head -c 2000000 >&2\ncat > \"$last\"\nexit 0\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let cfg = small_config(d.path(), "  video: flight.mkv\n");
+    let start = Instant::now();
+    ok(&render(
+        &cfg,
+        &["--quiet", "--ffmpeg", fake.to_str().unwrap()],
+    ));
+    assert!(start.elapsed() < Duration::from_secs(60));
+    // Renamed after exit 0; ten rgb24 frames of 64×48.
+    let len = std::fs::metadata(d.path().join("out/flight.mkv"))
+        .unwrap()
+        .len();
+    assert_eq!(len, 10 * 64 * 48 * 3);
 }
