@@ -251,6 +251,7 @@ pub fn frame(a: &FrameArgs) -> Result<()> {
                 fps: cfg.path.fps,
                 pose,
                 render_ms,
+                compression: cfg.output.exr_compression,
             };
             output::write_exr(&a.output, &fb, &meta)?;
         }

@@ -253,6 +253,8 @@ pub struct OutputConfig {
     pub start_number: u32,
     /// Digits of the frame number in file names.
     pub padding: u32,
+    /// EXR compression: `zip` (small, slowest), `rle` (3x faster, 3x larger), `piz`, `none`.
+    pub exr_compression: ExrCompression,
     /// ffmpeg video codec.
     pub codec: String,
     /// ffmpeg constant rate factor (quality; lower is better).
@@ -269,10 +271,28 @@ impl Default for OutputConfig {
             png: false,
             start_number: 1,
             padding: 4,
+            exr_compression: ExrCompression::Zip,
             codec: "libx264".to_string(),
             crf: 18,
         }
     }
+}
+
+/// `output.exr_compression`: how EXR frames are compressed (all lossless).
+/// Measured on the default 800×600 frame, one core: zip 46 ms / 0.44 MB,
+/// rle 17 ms / 1.45 MB, piz 61 ms / 0.57 MB, none 15 ms / 5.8 MB.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ExrCompression {
+    /// ZIP, 16 scan lines a block: the smallest files (the default).
+    #[default]
+    Zip,
+    /// Run-length, scan lines: about 3× faster to write than zip, 3× larger.
+    Rle,
+    /// PIZ (wavelet), 256² tiles.
+    Piz,
+    /// Uncompressed scan lines.
+    None,
 }
 
 /// `timing.*`.

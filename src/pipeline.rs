@@ -610,6 +610,7 @@ pub fn run(
                                         fps,
                                         pose: f.job.pose,
                                         render_ms: f.render_ms,
+                                        compression: config.output.exr_compression,
                                     };
                                     write_exr(&names.frame_path(f.job.frame, "exr"), &f.fb, &meta)
                                 } else {

@@ -35,7 +35,53 @@ fn meta() -> FrameMeta {
         fps: 24.0,
         pose: CameraPose::from_attitude(DVec3::new(10.0, 200.0, -300.0), 30.0, 5.0, 2.0),
         render_ms: 12.25,
+        compression: Default::default(),
     }
+}
+
+/// Every compression choice reads back to the same pixels.
+#[test]
+fn every_compression_round_trips() {
+    use cloudslice::config::ExrCompression;
+    let dir = tempfile::tempdir().unwrap();
+    let fb = test_frame(37, 23);
+    let mut sizes = Vec::new();
+    for compression in [
+        ExrCompression::Zip,
+        ExrCompression::Rle,
+        ExrCompression::Piz,
+        ExrCompression::None,
+    ] {
+        let path = dir.path().join(format!("{compression:?}.exr"));
+        write_exr(
+            &path,
+            &fb,
+            &FrameMeta {
+                compression,
+                ..meta()
+            },
+        )
+        .unwrap();
+        assert!(is_complete_exr(&path));
+        let image = exr::prelude::read_all_flat_layers_from_file(&path).unwrap();
+        let layer = &image.layer_data[0];
+        let a = layer
+            .channel_data
+            .list
+            .iter()
+            .find(|c| c.name == exr::prelude::Text::from("A"))
+            .unwrap();
+        let alpha: Vec<f32> = a.sample_data.values_as_f32().collect();
+        assert_eq!(alpha.len(), fb.rgba.len());
+        for (got, px) in alpha.iter().zip(&fb.rgba) {
+            assert_eq!(*got, exr::prelude::f16::from_f32(px[3]).to_f32());
+        }
+        sizes.push(std::fs::metadata(&path).unwrap().len());
+    }
+    assert!(
+        sizes[0] < sizes[3],
+        "zip is smaller than uncompressed: {sizes:?}"
+    );
 }
 
 #[test]

@@ -71,6 +71,7 @@ fn pipeline_frames_are_bit_identical_to_single_renders() {
                 fps: 8.0,
                 pose,
                 render_ms: 0.0,
+                compression: Default::default(),
             };
             write_exr(&single, &fb, &meta).unwrap();
             let piped = d.path().join(format!("out/small.{:04}.exr", i + 1));

@@ -15,6 +15,7 @@
 use super::{check_frame, write_atomically, OutputError};
 use crate::camera::CameraPose;
 use crate::composite::FrameBuffer;
+use crate::config::ExrCompression;
 use exr::meta::attribute::{AttributeValue, Matrix4x4, Rational, Text, TimeCode};
 use exr::prelude::{
     f16, AnyChannel, AnyChannels, Encoding, FlatSamples, Image, Layer, LayerAttributes, SmallVec,
@@ -35,6 +36,24 @@ pub struct FrameMeta {
     pub pose: CameraPose,
     /// Time the renderer took for this frame, milliseconds.
     pub render_ms: f64,
+    /// How the pixels are compressed (`output.exr_compression`).
+    pub compression: ExrCompression,
+}
+
+/// The exr crate's encoding for a compression choice.
+fn encoding(c: ExrCompression) -> Encoding {
+    use exr::prelude::{Blocks, Compression, LineOrder};
+    let scan_lines = |compression| Encoding {
+        compression,
+        blocks: Blocks::ScanLines,
+        line_order: LineOrder::Increasing,
+    };
+    match c {
+        ExrCompression::Zip => Encoding::SMALL_LOSSLESS,
+        ExrCompression::Rle => scan_lines(Compression::RLE),
+        ExrCompression::Piz => Encoding::SMALL_FAST_LOSSLESS,
+        ExrCompression::None => scan_lines(Compression::Uncompressed),
+    }
 }
 
 /// Name of the custom attribute holding the render time in ms (f32).
@@ -133,7 +152,7 @@ pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), 
     let layer = Layer::new(
         (fb.width as usize, fb.height as usize),
         attributes,
-        Encoding::SMALL_LOSSLESS,
+        encoding(meta.compression),
         AnyChannels::sort(SmallVec::from_vec(channels)),
     );
     let mut image = Image::from_layer(layer);
