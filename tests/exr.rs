@@ -69,7 +69,7 @@ fn every_compression_round_trips() {
             .channel_data
             .list
             .iter()
-            .find(|c| c.name == "A")
+            .find(|c| c.name.eq("A"))
             .unwrap();
         let alpha: Vec<f32> = a.sample_data.values_as_f32().collect();
         assert_eq!(alpha.len(), fb.rgba.len());
