@@ -144,6 +144,8 @@ struct Case {
     config: Config,
     algorithm: Algorithm,
     threads: usize,
+    /// Fast renderer's exact occlusion culling (off only to show what it buys).
+    occlusion: bool,
     must_ms: Option<f64>,
     aim_ms: Option<f64>,
 }
@@ -155,7 +157,7 @@ fn measure(case: &Case, runs: usize) -> Result<(Measurement, crate::composite::F
     let scene = cfg.scene();
     let renderer = Renderer::new(case.algorithm, case.threads)?.with_fast_options(FastOptions {
         band_width: cfg.render.band_width,
-        occlusion: true,
+        occlusion: case.occlusion,
     });
     reset_peak_rss();
     let frame = scene.frame(cfg.camera_pose(), 0.0);
@@ -233,6 +235,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                             config,
                             algorithm,
                             threads,
+                            occlusion: true,
                             must_ms: None,
                             aim_ms: None,
                         };
@@ -274,6 +277,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
         config,
         algorithm,
         threads,
+        occlusion: true,
         must_ms: Some(must),
         aim_ms: Some(aim),
     };
@@ -375,6 +379,24 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
     b.aim_ms = None;
     out.push(a);
     out.push(b);
+    // What exact occlusion culling buys: the paper's way, every hit computed
+    // and sorted (same image).
+    let full = Case {
+        occlusion: false,
+        ..case(
+            "level 8, no occlusion",
+            with(8, 800, 600, None),
+            fast,
+            2,
+            f64::NAN,
+            f64::NAN,
+        )
+    };
+    eprintln!("measuring level 8 without occlusion culling, 2 thread(s)");
+    let (mut m, _) = measure(&full, args.runs)?;
+    m.must_ms = None;
+    m.aim_ms = None;
+    out.push(m);
     // Fast ÷ classic at level 8, same threads.
     for threads in [1, 2] {
         let classic = case(
