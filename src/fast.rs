@@ -196,7 +196,7 @@ fn sort_hits(list: &mut [Hit]) {
 /// Rows per block of the block maxima of saturation depth.
 const BLOCK: usize = 8;
 
-/// The rendered pixels of one band, column-major (`column * H + row`).
+/// The rendered pixels of one band, row-major (`row * columns + column`).
 struct BandImage {
     first_column: u32,
     columns: u32,
@@ -242,14 +242,13 @@ pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStat
     let mut fb = FrameBuffer::new(w, h);
     let mut stats = RenderStats::default();
     for img in images {
-        for cl in 0..img.columns {
-            let i = img.first_column + cl;
-            for j in 0..h {
-                let src = (cl * h + j) as usize;
-                let dst = fb.index(i, j);
-                fb.rgba[dst] = img.rgba[src];
-                fb.depth[dst] = img.depth[src];
-            }
+        // Band images are row-major: one slice copy per row.
+        let n = img.columns as usize;
+        for j in 0..h {
+            let dst = fb.index(img.first_column, j);
+            let src = j as usize * n;
+            fb.rgba[dst..dst + n].copy_from_slice(&img.rgba[src..src + n]);
+            fb.depth[dst..dst + n].copy_from_slice(&img.depth[src..src + n]);
         }
         stats += img.stats;
     }
@@ -359,8 +358,11 @@ fn render_band(
     let mut depth = vec![f32::INFINITY; n_pixels];
     for w in 0..px.touched.len() {
         let mut bits = px.touched[w];
+        // Band column and first row of this word of touched bits.
+        let (cl, row0) = (w / words, (w % words) * 64);
         while bits != 0 {
-            let k = (w / words) * h + (w % words) * 64 + bits.trailing_zeros() as usize;
+            let j = row0 + bits.trailing_zeros() as usize;
+            let k = cl * h + j;
             bits &= bits - 1;
             let mut acc = PixelAccumulator::default();
             if px.saturation[k] == f64::INFINITY {
@@ -373,7 +375,8 @@ fn render_band(
                 }
             }
             px.hits[k].clear();
-            (rgba[k], depth[k]) = acc.resolve();
+            let out = j * columns as usize + cl;
+            (rgba[out], depth[out]) = acc.resolve();
         }
     }
     BandImage {
