@@ -380,10 +380,11 @@ impl Projection {
         let col_hi = ((c.x * c.z + su) * inv) * kx + (0.5 * w - 0.5);
         let row_lo = (0.5 * h - 0.5) - ((c.y * c.z + sv) * inv) * ky;
         let row_hi = (0.5 * h - 0.5) - ((c.y * c.z - sv) * inv) * ky;
-        let i0 = (ceil_fast(col_lo) - 1.0).max(0.0);
-        let i1 = (floor_fast(col_hi) + 1.0).min(w - 1.0);
-        let j0 = (ceil_fast(row_lo) - 1.0).max(0.0);
-        let j1 = (floor_fast(row_hi) + 1.0).min(h - 1.0);
+        // The same widened, clipped indices as the other paths, in integers.
+        let i0 = ceil_minus_one(col_lo).max(0);
+        let i1 = floor_plus_one(col_hi).min(self.width as i64 - 1);
+        let j0 = ceil_minus_one(row_lo).max(0);
+        let j1 = floor_plus_one(row_hi).min(self.height as i64 - 1);
         if i0 <= i1 && j0 <= j1 {
             Some(((i0 as u32, i1 as u32), (j0 as u32, j1 as u32)))
         } else {
@@ -497,6 +498,23 @@ fn floor_fast(x: f64) -> f64 {
     }
 }
 
+/// `ceil(x) − 1` as an integer, for finite `x` (saturating far outside the
+/// i64 range, where only the clipping to the image matters): what
+/// `ceil_fast(x) − 1` gives, without the float round trip.
+#[inline]
+fn ceil_minus_one(x: f64) -> i64 {
+    let t = x as i64;
+    // Truncation rounds towards zero: one more when it fell below x.
+    t.saturating_sub(1) + ((t as f64) < x) as i64
+}
+
+/// `floor(x) + 1` as an integer, for finite `x`, as [`ceil_minus_one`].
+#[inline]
+fn floor_plus_one(x: f64) -> i64 {
+    let t = x as i64;
+    t.saturating_add(1) - ((t as f64) > x) as i64
+}
+
 /// `x.ceil()`, as [`floor_fast`].
 #[inline]
 fn ceil_fast(x: f64) -> f64 {
@@ -536,6 +554,16 @@ mod tests {
             assert_eq!(super::ceil_fast(x), x.ceil(), "{x}");
         }
         assert!(super::floor_fast(f64::NAN).is_nan());
+        // Integer forms: exact in range, saturating (no overflow) far outside.
+        for x in [
+            -1e14, -3.5, -3.0, -0.5, -0.0, 0.0, 0.5, 2.0, 2.25, 799.0, 1e14,
+        ] {
+            assert_eq!(super::ceil_minus_one(x) as f64, x.ceil() - 1.0, "{x}");
+            assert_eq!(super::floor_plus_one(x) as f64, x.floor() + 1.0, "{x}");
+        }
+        for f in [super::ceil_minus_one, super::floor_plus_one] {
+            assert!(f(1e300) > 1 << 60 && f(-1e300) < -(1 << 60));
+        }
     }
 
     fn close(a: DVec3, b: DVec3) -> bool {
