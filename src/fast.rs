@@ -144,34 +144,6 @@ impl BandPixels<'_> {
         self.block_max[cl * self.blocks + b] =
             rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     }
-
-    /// Calls `visit(row)` for the rows of `j0..=j1` in band column `cl`
-    /// whose block may hold a pixel with saturation depth at or beyond `key`
-    /// (every row when `key` is −∞), until it returns `true`. Returns whether
-    /// it was stopped.
-    #[inline]
-    fn rows_open_at(
-        &self,
-        cl: usize,
-        (j0, j1): (u32, u32),
-        key: f64,
-        mut visit: impl FnMut(u32) -> bool,
-    ) -> bool {
-        let mut j = j0;
-        while j <= j1 {
-            let b = j as usize / BLOCK;
-            let end = (((b + 1) * BLOCK) as u32 - 1).min(j1);
-            if key <= self.block_max[cl * self.blocks + b] {
-                for row in j..=end {
-                    if visit(row) {
-                        return true;
-                    }
-                }
-            }
-            j = end + 1;
-        }
-        false
-    }
 }
 
 /// Sorts hits by (entry, order), the compositing order (seed step 7).
@@ -481,8 +453,18 @@ fn covers_open_pixel(
     rows: (u32, u32),
     key: f64,
 ) -> bool {
+    let (j0, j1) = (rows.0 as usize, rows.1 as usize);
+    let (b0, b1) = (j0 / BLOCK, j1 / BLOCK);
     (cl0..=cl1).any(|cl| {
         let col = &px.saturation[cl * px.height..(cl + 1) * px.height];
-        px.rows_open_at(cl, rows, key, |j| key <= col[j as usize])
+        let maxima = &px.block_max[cl * px.blocks + b0..=cl * px.blocks + b1];
+        // Block maxima first (one compare per block), rows only in open blocks.
+        maxima.iter().enumerate().any(|(k, &m)| {
+            key <= m && {
+                let b = b0 + k;
+                let rows = (b * BLOCK).max(j0)..=((b + 1) * BLOCK - 1).min(j1);
+                col[rows].iter().any(|&sat| key <= sat)
+            }
+        })
     })
 }
