@@ -105,8 +105,12 @@ impl BandPixels<'_> {
     #[inline]
     fn insert(&mut self, cl: usize, j: u32, hit: Hit) {
         let px = cl * self.height + j as usize;
-        self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
         let list = &mut self.hits[px];
+        // Mark the pixel on its first hit only (a list never empties before
+        // the flush: a cut keeps the saturating hit).
+        if list.is_empty() {
+            self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
+        }
         if !self.occlusion || self.min_t <= 0.0 {
             list.push(hit);
             return;
