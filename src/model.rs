@@ -169,29 +169,28 @@ impl CloudGenerator {
         } else {
             0.0
         };
+        // Base direction and two unit vectors perpendicular to it, per child:
+        // up, then the azimuth spin + (j−1)·90° (quarter turns of (sin, cos)).
+        let horizon = |sa: f64, ca: f64| {
+            let d = DVec3::new(
+                self.horizon_cos * sa,
+                self.horizon_sin,
+                self.horizon_cos * ca,
+            );
+            let tangent = DVec3::new(ca, 0.0, -sa);
+            (d, tangent, d.cross(tangent))
+        };
+        let bases = [
+            (DVec3::Y, DVec3::new(sc, 0.0, -ss), DVec3::new(ss, 0.0, sc)),
+            horizon(ss, sc),
+            horizon(sc, -ss),
+            horizon(-ss, -sc),
+            horizon(-sc, ss),
+        ];
         let mut out = [DVec3::ZERO; 5];
-        for (j, slot) in out.iter_mut().enumerate() {
+        for (j, (slot, &(dir, e1, e2))) in out.iter_mut().zip(&bases).enumerate() {
             let child = parent * BRANCHING + 1 + j as u64;
             let h = hash(self.spec.seed, child, 0xC41D);
-            // Base direction and two unit vectors perpendicular to it.
-            let (dir, e1, e2) = if j == 0 {
-                (DVec3::Y, DVec3::new(sc, 0.0, -ss), DVec3::new(ss, 0.0, sc))
-            } else {
-                // Azimuth spin + (j−1)·90°: rotate (sin, cos) by quarter turns.
-                let (sa, ca) = match j {
-                    1 => (ss, sc),
-                    2 => (sc, -ss),
-                    3 => (-ss, -sc),
-                    _ => (-sc, ss),
-                };
-                let d = DVec3::new(
-                    self.horizon_cos * sa,
-                    self.horizon_sin,
-                    self.horizon_cos * ca,
-                );
-                let tangent = DVec3::new(ca, 0.0, -sa);
-                (d, tangent, d.cross(tangent))
-            };
             // A random point of the unit disc (points of the square outside it
             // are pulled onto its rim), scaled to tan(jitter).
             let p = 2.0 * unit(h, 0) - 1.0;
