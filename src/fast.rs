@@ -105,8 +105,12 @@ impl BandPixels<'_> {
     #[inline]
     fn insert(&mut self, cl: usize, j: u32, hit: Hit) {
         let px = cl * self.height + j as usize;
-        self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
         let list = &mut self.hits[px];
+        // Mark the pixel on its first hit only (a list never empties before
+        // the flush: a cut keeps the saturating hit).
+        if list.is_empty() {
+            self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
+        }
         if !self.occlusion || self.min_t <= 0.0 {
             list.push(hit);
             return;
@@ -144,34 +148,6 @@ impl BandPixels<'_> {
         self.block_max[cl * self.blocks + b] =
             rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     }
-
-    /// Calls `visit(row)` for the rows of `j0..=j1` in band column `cl`
-    /// whose block may hold a pixel with saturation depth at or beyond `key`
-    /// (every row when `key` is −∞), until it returns `true`. Returns whether
-    /// it was stopped.
-    #[inline]
-    fn rows_open_at(
-        &self,
-        cl: usize,
-        (j0, j1): (u32, u32),
-        key: f64,
-        mut visit: impl FnMut(u32) -> bool,
-    ) -> bool {
-        let mut j = j0;
-        while j <= j1 {
-            let b = j as usize / BLOCK;
-            let end = (((b + 1) * BLOCK) as u32 - 1).min(j1);
-            if key <= self.block_max[cl * self.blocks + b] {
-                for row in j..=end {
-                    if visit(row) {
-                        return true;
-                    }
-                }
-            }
-            j = end + 1;
-        }
-        false
-    }
 }
 
 /// Sorts hits by (entry, order), the compositing order (seed step 7).
@@ -196,7 +172,7 @@ fn sort_hits(list: &mut [Hit]) {
 /// Rows per block of the block maxima of saturation depth.
 const BLOCK: usize = 8;
 
-/// The rendered pixels of one band, column-major (`column * H + row`).
+/// The rendered pixels of one band, row-major (`row * columns + column`).
 struct BandImage {
     first_column: u32,
     columns: u32,
@@ -242,14 +218,13 @@ pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStat
     let mut fb = FrameBuffer::new(w, h);
     let mut stats = RenderStats::default();
     for img in images {
-        for cl in 0..img.columns {
-            let i = img.first_column + cl;
-            for j in 0..h {
-                let src = (cl * h + j) as usize;
-                let dst = fb.index(i, j);
-                fb.rgba[dst] = img.rgba[src];
-                fb.depth[dst] = img.depth[src];
-            }
+        // Band images are row-major: one slice copy per row.
+        let n = img.columns as usize;
+        for j in 0..h {
+            let dst = fb.index(img.first_column, j);
+            let src = j as usize * n;
+            fb.rgba[dst..dst + n].copy_from_slice(&img.rgba[src..src + n]);
+            fb.depth[dst..dst + n].copy_from_slice(&img.depth[src..src + n]);
         }
         stats += img.stats;
     }
@@ -359,8 +334,11 @@ fn render_band(
     let mut depth = vec![f32::INFINITY; n_pixels];
     for w in 0..px.touched.len() {
         let mut bits = px.touched[w];
+        // Band column and first row of this word of touched bits.
+        let (cl, row0) = (w / words, (w % words) * 64);
         while bits != 0 {
-            let k = (w / words) * h + (w % words) * 64 + bits.trailing_zeros() as usize;
+            let j = row0 + bits.trailing_zeros() as usize;
+            let k = cl * h + j;
             bits &= bits - 1;
             let mut acc = PixelAccumulator::default();
             if px.saturation[k] == f64::INFINITY {
@@ -373,7 +351,8 @@ fn render_band(
                 }
             }
             px.hits[k].clear();
-            (rgba[k], depth[k]) = acc.resolve();
+            let out = j * columns as usize + cl;
+            (rgba[out], depth[out]) = acc.resolve();
         }
     }
     BandImage {
@@ -478,8 +457,18 @@ fn covers_open_pixel(
     rows: (u32, u32),
     key: f64,
 ) -> bool {
+    let (j0, j1) = (rows.0 as usize, rows.1 as usize);
+    let (b0, b1) = (j0 / BLOCK, j1 / BLOCK);
     (cl0..=cl1).any(|cl| {
         let col = &px.saturation[cl * px.height..(cl + 1) * px.height];
-        px.rows_open_at(cl, rows, key, |j| key <= col[j as usize])
+        let maxima = &px.block_max[cl * px.blocks + b0..=cl * px.blocks + b1];
+        // Block maxima first (one compare per block), rows only in open blocks.
+        maxima.iter().enumerate().any(|(k, &m)| {
+            key <= m && {
+                let b = b0 + k;
+                let rows = (b * BLOCK).max(j0)..=((b + 1) * BLOCK - 1).min(j1);
+                col[rows].iter().any(|&sat| key <= sat)
+            }
+        })
     })
 }
