@@ -2,9 +2,11 @@
 //! independent reader (`exrheader`) where installed, byte determinism
 //! across runs and thread counts, atomic writes and the resume check.
 
+mod common;
 use cloudslice::camera::CameraPose;
 use cloudslice::composite::FrameBuffer;
 use cloudslice::output::{is_complete_exr, write_exr, FrameMeta, OutputError};
+use common::without_render_time;
 use exr::meta::attribute::AttributeValue;
 use exr::prelude::{FlatSamples, Text};
 use glam::DVec3;
@@ -177,21 +179,6 @@ fn exrheader_reads_our_file() {
         }
         Err(_) => println!("skipped: exrheader (Debian package openexr) is not on PATH"),
     }
-}
-
-/// The file with its `renderTimeMs` value (the only field that varies
-/// between runs) zeroed.
-fn without_render_time(path: &Path) -> Vec<u8> {
-    let mut bytes = std::fs::read(path).unwrap();
-    let key = b"renderTimeMs\0float\0";
-    let at = bytes
-        .windows(key.len())
-        .position(|w| w == key)
-        .expect("renderTimeMs attribute")
-        + key.len()
-        + 4;
-    bytes[at..at + 4].fill(0);
-    bytes
 }
 
 fn same_bytes(a: &[u8], b: &[u8], what: &str) {

@@ -2,6 +2,7 @@
 //! (`Renderer::render` at the same time and pose), any subset of frames the
 //! same as the full run, and one failure reported as the root cause.
 
+mod common;
 use cloudslice::config::{self, Config};
 use cloudslice::fast::FastOptions;
 use cloudslice::frames::FrameRange;
@@ -9,6 +10,7 @@ use cloudslice::output::{write_exr, FrameMeta};
 use cloudslice::path::FlightPath;
 use cloudslice::pipeline::{run, PipelineError, Progress, RunOptions};
 use cloudslice::render::Renderer;
+use common::without_render_time;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
@@ -35,15 +37,6 @@ fn quiet() -> RunOptions {
         progress: Progress::Quiet,
         ..RunOptions::default()
     }
-}
-
-/// EXR bytes with the render time zeroed (the only field that varies).
-fn without_render_time(path: &Path) -> Vec<u8> {
-    let mut bytes = std::fs::read(path).unwrap();
-    let key = b"renderTimeMs\0float\0";
-    let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
-    bytes[at..at + 4].fill(0);
-    bytes
 }
 
 #[test]

@@ -7,7 +7,9 @@
 //! Tests that need ffmpeg/ffprobe fail (they do not skip) when those are
 //! missing: `scripts/test.sh` installs them.
 
+mod common;
 use cloudslice::output::is_complete_exr;
+use common::without_render_time;
 use exr::prelude::{AttributeValue, FlatSamples, Text};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -79,21 +81,6 @@ fn names(stem: &str, frames: impl IntoIterator<Item = u64>) -> Vec<String> {
         .into_iter()
         .map(|f| format!("{stem}.{f:04}.exr"))
         .collect()
-}
-
-/// The file with its `renderTimeMs` value (the only field that varies
-/// between runs) zeroed.
-fn without_render_time(path: &Path) -> Vec<u8> {
-    let mut bytes = std::fs::read(path).unwrap();
-    let key = b"renderTimeMs\0float\0";
-    let at = bytes
-        .windows(key.len())
-        .position(|w| w == key)
-        .expect("renderTimeMs attribute")
-        + key.len()
-        + 4;
-    bytes[at..at + 4].fill(0);
-    bytes
 }
 
 fn ffprobe(path: &Path) -> String {
@@ -576,15 +563,12 @@ fn missing_ffmpeg_is_one_line_and_other_outputs_are_written() {
 #[test]
 fn ffmpeg_dying_mid_run_is_reported_and_exrs_are_kept() {
     let d = tempfile::tempdir().unwrap();
-    let fake = d.path().join("fake-ffmpeg");
     // Reads one frame and a bit, then fails like a broken encoder would.
-    std::fs::write(
-        &fake,
+    let fake = common::script(
+        d.path(),
+        "fake-ffmpeg",
         "#!/bin/sh\nhead -c 12000 >/dev/null\necho 'fake ffmpeg: encoder exploded' >&2\nexit 1\n",
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt as _;
-    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    );
     // An old good video must survive the failed run.
     std::fs::create_dir_all(d.path().join("out")).unwrap();
     std::fs::write(d.path().join("out/flight.mp4"), b"previous good video").unwrap();
@@ -869,16 +853,13 @@ fn odd_sizes_are_padded_for_yuv420p_and_huge_paths_are_refused() {
 #[test]
 fn a_chatty_ffmpeg_does_not_hang_the_pipeline() {
     let d = tempfile::tempdir().unwrap();
-    let fake = d.path().join("chatty-ffmpeg");
     // 2 MB on stderr before reading anything (far beyond a pipe's buffer),
     // then the raw frames into the output file (the last argument).
-    std::fs::write(
-        &fake,
+    let fake = common::script(
+        d.path(),
+        "chatty-ffmpeg",
         "#!/bin/sh\nfor last; do :; done\nyes 'frame= chatter' | head -c 2000000 >&2\ncat > \"$last\"\nexit 0\n",
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt as _;
-    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    );
     let cfg = small_config(d.path(), "  video: flight.mkv\n");
     let start = Instant::now();
     ok(&render(
