@@ -33,11 +33,14 @@ pub fn render(frame: &FrameSetup) -> (FrameBuffer, RenderStats) {
         .enumerate()
         .map_init(Scratch::default, |scratch, (j, (rgba_row, depth_row))| {
             let mut stats = RenderStats::default();
+            let row = std::time::Instant::now();
             for i in 0..w {
                 let (px, z) = trace_pixel(frame, i, j as u32, scratch, &mut stats);
                 rgba_row[i as usize] = px;
                 depth_row[i as usize] = z;
             }
+            // The row's time less its compositing is its tracing.
+            stats.descend_ns = (row.elapsed().as_nanos() as u64).saturating_sub(stats.composite_ns);
             stats
         })
         .collect();
@@ -100,7 +103,9 @@ fn trace_pixel(
         }
     }
     let min_t = frame.scene.options.min_transmittance;
+    let composite = std::time::Instant::now();
     let (acc, used) = composite_sorted(&mut scratch.hits, &frame.scene.shading, min_t);
+    stats.composite_ns += composite.elapsed().as_nanos() as u64;
     stats.hits_composited += used;
     acc.resolve()
 }

@@ -215,6 +215,7 @@ pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStat
             SCRATCH.with(|s| render_band(frame, opts, first, columns, &mut s.borrow_mut()))
         })
         .collect();
+    let assemble = std::time::Instant::now();
     let mut fb = FrameBuffer::new(w, h);
     let mut stats = RenderStats::default();
     for img in images {
@@ -228,6 +229,7 @@ pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStat
         }
         stats += img.stats;
     }
+    stats.composite_ns += assemble.elapsed().as_nanos() as u64;
     (fb, stats)
 }
 
@@ -247,6 +249,7 @@ fn render_band(
     let (edge0, edge1) = (slices[0], slices[slices.len() - 1]);
     let last = first + columns - 1;
     let mut stats = RenderStats::default();
+    let started = std::time::Instant::now();
 
     // Reset the band (hit lists are left empty by the previous flush).
     let n_pixels = columns as usize * h;
@@ -330,6 +333,8 @@ fn render_band(
     }
 
     // Everything is found: composite each pixel's list front to back.
+    let descended = std::time::Instant::now();
+    stats.descend_ns = (descended - started).as_nanos() as u64;
     let mut rgba = vec![[0.0f32; 4]; n_pixels];
     let mut depth = vec![f32::INFINITY; n_pixels];
     for w in 0..px.touched.len() {
@@ -355,6 +360,7 @@ fn render_band(
             (rgba[out], depth[out]) = acc.resolve();
         }
     }
+    stats.composite_ns = descended.elapsed().as_nanos() as u64;
     BandImage {
         first_column: first,
         columns,

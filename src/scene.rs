@@ -215,6 +215,26 @@ pub struct RenderStats {
     pub hits_composited: u64,
     /// Subtrees skipped because every pixel they cover was already opaque.
     pub subtrees_culled: u64,
+    /// CPU time of the descent (classification and intersection, which the
+    /// fast renderer interleaves for occlusion; per-ray tracing for the
+    /// classic one), summed over threads, ns. Varies run to run.
+    pub descend_ns: u64,
+    /// CPU time of compositing the hit lists and assembling the frame,
+    /// summed over threads, ns. Varies run to run.
+    pub composite_ns: u64,
+}
+
+impl RenderStats {
+    /// The share of a render's wall time spent compositing (0 when not
+    /// measured): the stage split of the timing report.
+    pub fn composite_share(&self) -> f64 {
+        let total = self.descend_ns + self.composite_ns;
+        if total == 0 {
+            0.0
+        } else {
+            self.composite_ns as f64 / total as f64
+        }
+    }
 }
 
 impl std::ops::AddAssign for RenderStats {
@@ -223,5 +243,7 @@ impl std::ops::AddAssign for RenderStats {
         self.hits_computed += o.hits_computed;
         self.hits_composited += o.hits_composited;
         self.subtrees_culled += o.subtrees_culled;
+        self.descend_ns += o.descend_ns;
+        self.composite_ns += o.composite_ns;
     }
 }

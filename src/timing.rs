@@ -3,11 +3,13 @@
 //! summary) and `timing.png` (frame time against frame number with the
 //! budget as a line, and a histogram).
 //!
-//! Stage columns, honestly: the fast renderer fuses classification,
-//! intersection and compositing inside one call (it composites while it
-//! descends, so that occlusion culling can skip subtrees behind opaque
-//! pixels), so they cannot be timed apart without changing the algorithm:
-//! `render_ms` is the three together. Each output has its own column
+//! Stage columns, honestly: the fast renderer interleaves classification
+//! and intersection in one front-to-back descent (occlusion culling needs
+//! each pixel's hits while it descends), so they cannot be timed apart
+//! without changing the algorithm: `descend_ms` is the two together, and
+//! `composite_ms` the compositing of the hit lists and the frame assembly;
+//! they split `render_ms` (the render call's wall time) by their shares of
+//! the renderer's CPU time ([`crate::scene::RenderStats::composite_share`]). Each output has its own column
 //! (`exr_ms`, `png_ms`, `video_ms`: encoding plus writing or piping).
 //! `frame_ms = render_ms + Σ output ms` is the work the frame cost on the
 //! critical path (queue waits excluded) and is what the budget is checked
@@ -46,6 +48,16 @@ pub struct FrameTiming {
 }
 
 impl FrameTiming {
+    /// The compositing stage's part of `render_ms`.
+    pub fn composite_ms(&self) -> f64 {
+        self.render_ms * self.stats.composite_share()
+    }
+
+    /// The descent's part (classification + intersection) of `render_ms`.
+    pub fn descend_ms(&self) -> f64 {
+        self.render_ms - self.composite_ms()
+    }
+
     /// Whether the frame took longer than `budget_ms`.
     pub fn over(&self, budget_ms: f64) -> bool {
         self.frame_ms > budget_ms
@@ -135,6 +147,10 @@ pub struct Summary {
     pub wall_s: f64,
     /// `render_ms` statistics (classification + intersection + compositing).
     pub render_ms: Stats,
+    /// `descend_ms` statistics (classification + intersection, interleaved).
+    pub descend_ms: Stats,
+    /// `composite_ms` statistics.
+    pub composite_ms: Stats,
     /// `latency_ms` statistics.
     pub latency_ms: Stats,
     /// Per-output statistics, by output name.
@@ -226,6 +242,8 @@ impl TimingLog {
             },
             wall_s,
             render_ms: Stats::of(f.iter().map(|x| x.render_ms)),
+            descend_ms: Stats::of(f.iter().map(|x| x.descend_ms())),
+            composite_ms: Stats::of(f.iter().map(|x| x.composite_ms())),
             latency_ms: Stats::of(f.iter().map(|x| x.latency_ms)),
             outputs,
             realtime,
@@ -244,15 +262,17 @@ impl TimingLog {
     /// not written.
     pub fn write_csv(&self, path: &Path, budget_ms: f64) -> std::io::Result<()> {
         let mut s = String::from(
-            "frame,time_s,render_ms,exr_ms,png_ms,video_ms,frame_ms,latency_ms,over_budget,lateness_ms,spheres_tested,hits_computed,hits_composited,subtrees_culled\n",
+            "frame,time_s,render_ms,descend_ms,composite_ms,exr_ms,png_ms,video_ms,frame_ms,latency_ms,over_budget,lateness_ms,spheres_tested,hits_computed,hits_composited,subtrees_culled\n",
         );
         let opt = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
         for x in &self.frames {
             s.push_str(&format!(
-                "{},{:.6},{:.6},{},{},{},{:.6},{:.6},{},{},{},{},{},{}\n",
+                "{},{:.6},{:.6},{:.6},{:.6},{},{},{},{:.6},{:.6},{},{},{},{},{},{}\n",
                 x.frame,
                 x.time,
                 x.render_ms,
+                x.descend_ms(),
+                x.composite_ms(),
                 opt(x.exr_ms),
                 opt(x.png_ms),
                 opt(x.video_ms),
@@ -303,9 +323,18 @@ impl Summary {
         ));
         let r = &self.render_ms;
         s.push_str(&format!(
-            "  render ms (classify+intersect+composite, fused): mean {:.2}  p50 {:.2}  p99 {:.2}  max {:.2}\n",
+            "  render ms: mean {:.2}  p50 {:.2}  p99 {:.2}  max {:.2}\n",
             r.mean, r.p50, r.p99, r.max
         ));
+        for (name, st) in [
+            ("descend (classify+intersect)", &self.descend_ms),
+            ("composite", &self.composite_ms),
+        ] {
+            s.push_str(&format!(
+                "    {name} ms: mean {:.2}  p50 {:.2}  p99 {:.2}  max {:.2}\n",
+                st.mean, st.p50, st.p99, st.max
+            ));
+        }
         for (name, st) in &self.outputs {
             s.push_str(&format!(
                 "  {name}: mean {:.2}  p50 {:.2}  p99 {:.2}  max {:.2}\n",

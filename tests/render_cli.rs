@@ -227,8 +227,13 @@ fn exr_sequence_video_and_timing() {
     let render_ms = column(&h, &rows, "render_ms");
     let exr_ms = column(&h, &rows, "exr_ms");
     let video_ms = column(&h, &rows, "video_ms");
+    let descend_ms = column(&h, &rows, "descend_ms");
+    let composite_ms = column(&h, &rows, "composite_ms");
     for k in 0..10 {
         assert!((frame_ms[k] - (render_ms[k] + exr_ms[k] + video_ms[k])).abs() < 1e-5);
+        // The render stages split the render call.
+        assert!((render_ms[k] - (descend_ms[k] + composite_ms[k])).abs() < 1e-5);
+        assert!(descend_ms[k] > 0.0 && composite_ms[k] > 0.0);
     }
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
