@@ -162,6 +162,9 @@ pub struct VideoWriter {
     options: VideoOptions,
     frames: u64,
     last: Option<Vec<u8>>,
+    /// Frames dropped before any image existed: the first image is sent
+    /// that many extra times, so the video keeps one frame per slot.
+    held: u64,
 }
 
 impl VideoWriter {
@@ -242,6 +245,7 @@ impl VideoWriter {
             options,
             frames: 0,
             last: None,
+            held: 0,
         })
     }
 
@@ -259,14 +263,19 @@ impl VideoWriter {
     /// ffmpeg and reports its exit status and stderr tail.
     pub fn write_frame(&mut self, fb: &FrameBuffer) -> Result<(), VideoError> {
         let bytes = srgb_bytes(fb, self.options.sky);
+        // Slots dropped before the first image show the first image.
+        for _ in 0..std::mem::take(&mut self.held) {
+            self.send(&bytes)?;
+        }
         self.send(&bytes)?;
         self.last = Some(bytes);
         Ok(())
     }
 
     /// Sends the previous frame again (a frame dropped in real-time mode:
-    /// the display would keep showing the last image). No-op before the
-    /// first frame.
+    /// the display would keep showing the last image). Before the first
+    /// frame, the slot is held and filled with the first image when it
+    /// comes (a run whose every frame is dropped has no video frames).
     pub fn repeat_last(&mut self) -> Result<(), VideoError> {
         match self.last.take() {
             Some(bytes) => {
@@ -274,7 +283,10 @@ impl VideoWriter {
                 self.last = Some(bytes);
                 r
             }
-            None => Ok(()),
+            None => {
+                self.held += 1;
+                Ok(())
+            }
         }
     }
 
@@ -377,6 +389,38 @@ fn describe(s: ExitStatus) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Slots dropped before the first image are filled with it, so the
+    /// video keeps one frame per slot (a stand-in ffmpeg stores stdin in
+    /// its last argument, the temporary file).
+    #[test]
+    fn drops_before_the_first_frame_are_held() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let d = tempfile::tempdir().unwrap();
+        let fake = d.path().join("ffmpeg");
+        std::fs::write(&fake, "#!/bin/sh\nfor last; do :; done\ncat > \"$last\"\n").unwrap();
+        std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let (w, h) = (4u32, 2u32);
+        let mut v = VideoWriter::start(VideoOptions {
+            ffmpeg: fake,
+            path: d.path().join("v.mkv"),
+            width: w,
+            height: h,
+            fps: 30.0,
+            codec: "libx264".into(),
+            crf: 18,
+            sky: [0.2, 0.4, 0.7],
+        })
+        .unwrap();
+        let fb = FrameBuffer::new(w, h);
+        v.repeat_last().unwrap();
+        v.repeat_last().unwrap();
+        v.write_frame(&fb).unwrap();
+        v.repeat_last().unwrap();
+        assert_eq!(v.finish().unwrap(), 4);
+        let bytes = std::fs::metadata(d.path().join("v.mkv")).unwrap().len();
+        assert_eq!(bytes, 4 * (w * h * 3) as u64);
+    }
 
     #[test]
     fn names() {
