@@ -158,6 +158,26 @@ impl PixelAccumulator {
     }
 }
 
+/// Sorts hits into compositing order, by (entry, order) (seed step 7): an
+/// insertion sort for short lists, which are often nearly sorted, else the
+/// library sort. The order is total, so every sort gives the same sequence.
+#[inline]
+pub fn sort_hits(list: &mut [Hit]) {
+    if list.len() <= 16 {
+        for n in 1..list.len() {
+            let hit = list[n];
+            let mut at = n;
+            while at > 0 && hit.before(&list[at - 1]) {
+                list[at] = list[at - 1];
+                at -= 1;
+            }
+            list[at] = hit;
+        }
+    } else {
+        list.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+    }
+}
+
 /// Composites a list of hits (any order) into one pixel: sort by (entry,
 /// order), then add front to back until the early exit. Returns the pixel and
 /// how many hits were composited.
@@ -166,7 +186,7 @@ pub fn composite_sorted(
     shading: &crate::scene::Shading,
     min_transmittance: f64,
 ) -> (PixelAccumulator, u64) {
-    hits.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+    sort_hits(hits);
     let mut acc = PixelAccumulator::default();
     let mut used = 0;
     for h in hits.iter() {

@@ -28,7 +28,7 @@
 //! 4. Each pixel's list is composited front to back at the end of the band.
 
 use crate::camera::{ColumnSlice, Projection};
-use crate::composite::{chord, hit_order, make_hit, FrameBuffer, Hit, PixelAccumulator};
+use crate::composite::{chord, hit_order, make_hit, sort_hits, FrameBuffer, Hit, PixelAccumulator};
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use rayon::prelude::*;
@@ -147,25 +147,6 @@ impl BandPixels<'_> {
         let rows = &col[b * BLOCK..((b + 1) * BLOCK).min(self.height)];
         self.block_max[cl * self.blocks + b] =
             rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    }
-}
-
-/// Sorts hits by (entry, order), the compositing order (seed step 7).
-#[inline]
-fn sort_hits(list: &mut [Hit]) {
-    if list.len() <= 16 {
-        // Insertion sort: short lists, often nearly sorted.
-        for n in 1..list.len() {
-            let hit = list[n];
-            let mut at = n;
-            while at > 0 && hit.before(&list[at - 1]) {
-                list[at] = list[at - 1];
-                at -= 1;
-            }
-            list[at] = hit;
-        }
-    } else {
-        list.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
     }
 }
 
