@@ -272,14 +272,15 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
         c.render.lod_pixel_fraction = lod;
         c
     };
-    let case = |name: &str, config: Config, algorithm, threads, must: f64, aim: f64| Case {
+    // A row; `targets` are issue 4's (must, aim) in ms, if it has any.
+    let case = |name: &str, config: Config, algorithm, threads, targets: Option<(f64, f64)>| Case {
         name: name.to_string(),
         config,
         algorithm,
         threads,
         occlusion: true,
-        must_ms: Some(must),
-        aim_ms: Some(aim),
+        must_ms: targets.map(|t| t.0),
+        aim_ms: targets.map(|t| t.1),
     };
     let fast = Algorithm::Fast;
     let rows = vec![
@@ -288,48 +289,42 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
             with(6, 800, 600, None),
             fast,
             2,
-            4.0,
-            2.0,
+            Some((4.0, 2.0)),
         ),
         case(
             "level 8, 800x600",
             with(8, 800, 600, None),
             fast,
             2,
-            1000.0 / 60.0,
-            8.0,
+            Some((1000.0 / 60.0, 8.0)),
         ),
         case(
             "level 8, 800x600",
             with(8, 800, 600, None),
             fast,
             1,
-            33.0,
-            16.0,
+            Some((33.0, 16.0)),
         ),
         case(
             "level 10 exact, 800x600",
             with(10, 800, 600, None),
             fast,
             2,
-            50.0,
-            25.0,
+            Some((50.0, 25.0)),
         ),
         case(
             "level 10 LOD, 800x600",
             with(10, 800, 600, Some(args.lod_fraction)),
             fast,
             2,
-            1000.0 / 60.0,
-            10.0,
+            Some((1000.0 / 60.0, 10.0)),
         ),
         case(
             "level 8, 1920x1080",
             with(8, 1920, 1080, None),
             fast,
             2,
-            50.0,
-            25.0,
+            Some((50.0, 25.0)),
         ),
     ];
     let mut out = Vec::new();
@@ -354,31 +349,19 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
         2.0 * base.camera.position[2],
     ];
     let exact_far = measure(
-        &case(
-            "level 8 exact, 2x distance",
-            far.clone(),
-            fast,
-            2,
-            f64::NAN,
-            f64::NAN,
-        ),
+        &case("level 8 exact, 2x distance", far.clone(), fast, 2, None),
         args.runs,
     )?;
     far.render.lod_pixel_fraction = Some(args.lod_fraction);
     let (mut lod_far, fb) = measure(
-        &case("level 8 LOD, 2x distance", far, fast, 2, f64::NAN, f64::NAN),
+        &case("level 8 LOD, 2x distance", far, fast, 2, None),
         args.runs,
     )?;
     let (mean, p99) = alpha_error(&fb, &exact_far.1);
     lod_far.mean_abs_delta_alpha = Some(mean);
     lod_far.p99_abs_delta_alpha = Some(p99);
-    let (mut a, mut b) = (exact_far.0, lod_far);
-    a.must_ms = None;
-    a.aim_ms = None;
-    b.must_ms = None;
-    b.aim_ms = None;
-    out.push(a);
-    out.push(b);
+    out.push(exact_far.0);
+    out.push(lod_far);
     // What exact occlusion culling buys: the paper's way, every hit computed
     // and sorted (same image).
     let full = Case {
@@ -388,15 +371,11 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
             with(8, 800, 600, None),
             fast,
             2,
-            f64::NAN,
-            f64::NAN,
+            None,
         )
     };
     eprintln!("measuring level 8 without occlusion culling, 2 thread(s)");
-    let (mut m, _) = measure(&full, args.runs)?;
-    m.must_ms = None;
-    m.aim_ms = None;
-    out.push(m);
+    out.push(measure(&full, args.runs)?.0);
     // Fast ÷ classic at level 8, same threads.
     for threads in [1, 2] {
         let classic = case(
@@ -404,14 +383,10 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
             with(8, 800, 600, None),
             Algorithm::Classic,
             threads,
-            f64::NAN,
-            f64::NAN,
+            None,
         );
         eprintln!("measuring level 8 classic, {threads} thread(s)");
-        let (mut m, _) = measure(&classic, args.runs.min(3))?;
-        m.must_ms = None;
-        m.aim_ms = None;
-        out.push(m);
+        out.push(measure(&classic, args.runs.min(3))?.0);
     }
     Ok(out)
 }
