@@ -161,11 +161,13 @@ fn measure(case: &Case, runs: usize) -> Result<(Measurement, crate::composite::F
     });
     reset_peak_rss();
     let frame = scene.frame(cfg.camera_pose(), 0.0);
+    // One buffer for all runs, as a real-time loop renders (issue 4: frame
+    // render only).
     let (mut fb, mut stats): (_, RenderStats) = renderer.render(&frame);
     let mut times = Vec::with_capacity(runs);
     for _ in 0..runs {
         let t0 = Instant::now();
-        (fb, stats) = renderer.render(&frame);
+        stats = renderer.render_into(&frame, &mut fb);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     let pixels = (cfg.image.width as f64) * (cfg.image.height as f64);

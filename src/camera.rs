@@ -363,6 +363,11 @@ impl Projection {
     /// for a pinhole sphere wholly in front (the common case).
     #[inline]
     pub fn screen_rect(&self, c: DVec3, r: f64) -> Option<((u32, u32), (u32, u32))> {
+        // Pinhole rays all run towards +z: a sphere wholly behind the
+        // image plane's parallel through the eye is never met.
+        if self.kind == ProjectionKind::Pinhole && c.z <= -r {
+            return None;
+        }
         let r2 = r * r;
         let zz = c.z * c.z - r2;
         let au = c.x * c.x + zz;
@@ -689,6 +694,19 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A sphere wholly behind a pinhole eye has no rectangle (its subtree is
+    /// culled at once); one reaching across the eye's plane still has one.
+    #[test]
+    fn sphere_behind_pinhole_has_no_rectangle() {
+        let p = Projection::new(ProjectionKind::Pinhole, 24, 20, 80.0, None);
+        assert_eq!(p.screen_rect(DVec3::new(0.0, 0.0, -30.0), 10.0), None);
+        assert_eq!(p.screen_rect(DVec3::new(5.0, 1.0, -10.0), 10.0), None);
+        assert!(p.screen_rect(DVec3::new(0.0, 0.0, -9.0), 10.0).is_some());
+        // An all-round angular camera does see behind the eye.
+        let a = Projection::new(ProjectionKind::Angular, 48, 20, 360.0, None);
+        assert!(a.screen_rect(DVec3::new(0.0, 0.0, -30.0), 10.0).is_some());
     }
 
     /// The row range never misses a row whose ray meets the circle.

@@ -21,11 +21,12 @@ struct Scratch {
 }
 
 /// Renders one frame with the classic per-ray tracer on the current rayon
-/// pool. Rows are the parallel unit.
-pub fn render(frame: &FrameSetup) -> (FrameBuffer, RenderStats) {
+/// pool into `fb` (reshaped to the image; every pixel overwritten). Rows
+/// are the parallel unit.
+pub fn render_into(frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
-    let mut fb = FrameBuffer::new(w, h);
+    fb.reshape(w, h);
     let row_stats: Vec<RenderStats> = fb
         .rgba
         .par_chunks_mut(w as usize)
@@ -48,7 +49,7 @@ pub fn render(frame: &FrameSetup) -> (FrameBuffer, RenderStats) {
     for s in row_stats {
         stats += s;
     }
-    (fb, stats)
+    stats
 }
 
 /// Traces the ray of pixel (i, j).

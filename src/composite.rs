@@ -224,6 +224,17 @@ impl FrameBuffer {
         }
     }
 
+    /// Makes the buffer `width` × `height`, keeping its allocation when it
+    /// is large enough. Pixel values are left unspecified: for renderers
+    /// that overwrite every pixel.
+    pub fn reshape(&mut self, width: u32, height: u32) {
+        let n = width as usize * height as usize;
+        self.width = width;
+        self.height = height;
+        self.rgba.resize(n, [0.0; 4]);
+        self.depth.resize(n, f32::INFINITY);
+    }
+
     /// Index of pixel (i, j).
     #[inline]
     pub fn index(&self, i: u32, j: u32) -> usize {

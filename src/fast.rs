@@ -153,13 +153,12 @@ impl BandPixels<'_> {
 /// Rows per block of the block maxima of saturation depth.
 const BLOCK: usize = 8;
 
-/// The rendered pixels of one band, row-major (`row * columns + column`).
-struct BandImage {
-    first_column: u32,
-    columns: u32,
-    rgba: Vec<[f32; 4]>,
-    depth: Vec<f32>,
-    stats: RenderStats,
+/// The frame-buffer pieces one band owns: per image row, its columns.
+/// Built by splitting every row of the frame at band boundaries, so bands
+/// write their pixels in place, in parallel, with no copy and no `unsafe`.
+struct BandTarget<'a> {
+    rgba: Vec<&'a mut [[f32; 4]]>,
+    depth: Vec<&'a mut [f32]>,
 }
 
 /// Whether a sphere of centre `c` and bound `r` meets at least one slice
@@ -182,35 +181,60 @@ fn entry_bound(s: &Sphere) -> f64 {
     (s.center.length() - s.bound()).max(0.0)
 }
 
-/// Renders one frame with the fast algorithm on the current rayon pool.
-pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStats) {
+/// Renders one frame with the fast algorithm on the current rayon pool into
+/// `fb`, which is reshaped to the image size; every pixel is overwritten.
+/// Reusing one buffer from frame to frame spares the 20 bytes per pixel of
+/// fresh pages (at 800×600, allocation and page faults cost about as much
+/// as rendering a sparse frame).
+pub fn render_into(frame: &FrameSetup, opts: FastOptions, fb: &mut FrameBuffer) -> RenderStats {
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
+    fb.reshape(w, h);
     let bw = opts.band_width.clamp(1, w);
-    let bands = w.div_ceil(bw);
-    let images: Vec<BandImage> = (0..bands)
-        .into_par_iter()
-        .map(|b| {
-            let first = b * bw;
-            let columns = bw.min(w - first);
-            SCRATCH.with(|s| render_band(frame, opts, first, columns, &mut s.borrow_mut()))
+    let bands = w.div_ceil(bw) as usize;
+    let mut targets: Vec<BandTarget> = (0..bands)
+        .map(|_| BandTarget {
+            rgba: Vec::with_capacity(h as usize),
+            depth: Vec::with_capacity(h as usize),
         })
         .collect();
-    let assemble = std::time::Instant::now();
-    let mut fb = FrameBuffer::new(w, h);
-    let mut stats = RenderStats::default();
-    for img in images {
-        // Band images are row-major: one slice copy per row.
-        let n = img.columns as usize;
-        for j in 0..h {
-            let dst = fb.index(img.first_column, j);
-            let src = j as usize * n;
-            fb.rgba[dst..dst + n].copy_from_slice(&img.rgba[src..src + n]);
-            fb.depth[dst..dst + n].copy_from_slice(&img.depth[src..src + n]);
+    let (wu, bwu) = (w as usize, bw as usize);
+    for (rgba_row, depth_row) in fb.rgba.chunks_mut(wu).zip(fb.depth.chunks_mut(wu)) {
+        for (t, (r, d)) in targets
+            .iter_mut()
+            .zip(rgba_row.chunks_mut(bwu).zip(depth_row.chunks_mut(bwu)))
+        {
+            t.rgba.push(r);
+            t.depth.push(d);
         }
-        stats += img.stats;
     }
-    stats.composite_ns += assemble.elapsed().as_nanos() as u64;
+    targets
+        .into_par_iter()
+        .enumerate()
+        .map(|(b, mut target)| {
+            let first = b as u32 * bw;
+            let columns = bw.min(w - first);
+            SCRATCH.with(|s| {
+                render_band(
+                    frame,
+                    opts,
+                    first,
+                    columns,
+                    &mut target,
+                    &mut s.borrow_mut(),
+                )
+            })
+        })
+        .reduce(RenderStats::default, |mut a, b| {
+            a += b;
+            a
+        })
+}
+
+/// [`render_into`] a new frame buffer.
+pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStats) {
+    let mut fb = FrameBuffer::new(0, 0);
+    let stats = render_into(frame, opts, &mut fb);
     (fb, stats)
 }
 
@@ -220,8 +244,9 @@ fn render_band(
     opts: FastOptions,
     first: u32,
     columns: u32,
+    target: &mut BandTarget,
     scratch: &mut BandScratch,
-) -> BandImage {
+) -> RenderStats {
     let proj: &Projection = &frame.scene.projection;
     let h = proj.height as usize;
     let sun = frame.sun_camera;
@@ -316,8 +341,10 @@ fn render_band(
     // Everything is found: composite each pixel's list front to back.
     let descended = std::time::Instant::now();
     stats.descend_ns = (descended - started).as_nanos() as u64;
-    let mut rgba = vec![[0.0f32; 4]; n_pixels];
-    let mut depth = vec![f32::INFINITY; n_pixels];
+    for (rgba, depth) in target.rgba.iter_mut().zip(target.depth.iter_mut()) {
+        rgba.fill([0.0; 4]);
+        depth.fill(f32::INFINITY);
+    }
     for w in 0..px.touched.len() {
         let mut bits = px.touched[w];
         // Band column and first row of this word of touched bits.
@@ -337,18 +364,11 @@ fn render_band(
                 }
             }
             px.hits[k].clear();
-            let out = j * columns as usize + cl;
-            (rgba[out], depth[out]) = acc.resolve();
+            (target.rgba[j][cl], target.depth[j][cl]) = acc.resolve();
         }
     }
     stats.composite_ns = descended.elapsed().as_nanos() as u64;
-    BandImage {
-        first_column: first,
-        columns,
-        rgba,
-        depth,
-        stats,
-    }
+    stats
 }
 
 /// Seed steps 4–6 for one rendered sphere over the band columns `cl0..=cl1`

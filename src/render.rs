@@ -59,11 +59,20 @@ impl Renderer {
         self.pool.current_num_threads()
     }
 
-    /// Renders one frame.
+    /// Renders one frame into a new buffer.
     pub fn render(&self, frame: &FrameSetup) -> (FrameBuffer, RenderStats) {
+        let mut fb = FrameBuffer::new(0, 0);
+        let stats = self.render_into(frame, &mut fb);
+        (fb, stats)
+    }
+
+    /// Renders one frame into `fb`, reshaped to the image size; every pixel
+    /// is overwritten, so a buffer can be reused from frame to frame (no
+    /// fresh pages per frame; what a real-time loop does).
+    pub fn render_into(&self, frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
         self.pool.install(|| match self.algorithm {
-            Algorithm::Fast => crate::fast::render(frame, self.fast),
-            Algorithm::Classic => crate::classic::render(frame),
+            Algorithm::Fast => crate::fast::render_into(frame, self.fast, fb),
+            Algorithm::Classic => crate::classic::render_into(frame, fb),
         })
     }
 }

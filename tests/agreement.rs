@@ -271,3 +271,23 @@ fn occlusion_is_exact() {
         }
     }
 }
+
+/// Rendering into a reused buffer (of another size, full of NaN) gives the
+/// very frame a fresh buffer gets: every pixel is overwritten, by both
+/// algorithms.
+#[test]
+fn render_into_overwrites_every_pixel() {
+    let s = scene(ProjectionKind::Pinhole, 97, 61, vec![cloud(5)], 0.2);
+    let frame = s.frame(table1_pose(), 0.0);
+    for alg in [Algorithm::Fast, Algorithm::Classic] {
+        let r = Renderer::new(alg, 2).unwrap();
+        let (fresh, _) = r.render(&frame);
+        for (w, h) in [(97, 61), (200, 150), (10, 3)] {
+            let mut reused = FrameBuffer::new(w, h);
+            reused.rgba.fill([f32::NAN; 4]);
+            reused.depth.fill(f32::NAN);
+            r.render_into(&frame, &mut reused);
+            assert!(reused == fresh, "{alg:?}: reused {w}x{h} buffer differs");
+        }
+    }
+}
