@@ -124,6 +124,10 @@ impl ColumnSlice {
     }
 }
 
+/// Rows the fast renderer computes together (one SIMD-friendly run; the
+/// padding of [`Projection::column_lanes`]).
+pub const ROW_LANES: usize = 8;
+
 /// Pixel→ray geometry of one image size and field of view, with the
 /// per-column and per-row tables of seed step 6 precomputed.
 #[derive(Clone, Debug)]
@@ -146,6 +150,11 @@ pub struct Projection {
     /// Unit ray direction inside its slice, `(cos γ, sin γ)`, column-major
     /// (`i * H + j`), γ being the ray's angle above the slice's forward line.
     slice_dir: Vec<[f64; 2]>,
+    /// The same directions as structure of arrays, `cos γ` then `sin γ`,
+    /// each column padded with [`ROW_LANES`] zeros (stride `H + ROW_LANES`)
+    /// so that a run of rows can be loaded whole from any row.
+    lane_cos: Vec<f64>,
+    lane_sin: Vec<f64>,
     tan_half_x: f64,
     tan_half_y: f64,
 }
@@ -198,6 +207,14 @@ impl Projection {
                 slice_dir.push([n, b * n]);
             }
         }
+        let stride = height as usize + ROW_LANES;
+        let mut lane_cos = vec![0.0; width as usize * stride];
+        let mut lane_sin = vec![0.0; width as usize * stride];
+        for (k, [cg, sg]) in slice_dir.iter().enumerate() {
+            let (i, j) = (k / height as usize, k % height as usize);
+            lane_cos[i * stride + j] = *cg;
+            lane_sin[i * stride + j] = *sg;
+        }
         Projection {
             kind,
             width,
@@ -208,6 +225,8 @@ impl Projection {
             column_inv_s,
             row_v,
             slice_dir,
+            lane_cos,
+            lane_sin,
             tan_half_x,
             tan_half_y,
         }
@@ -242,6 +261,16 @@ impl Projection {
     pub fn column_slice_directions(&self, i: u32) -> &[[f64; 2]] {
         let h = self.height as usize;
         &self.slice_dir[i as usize * h..(i as usize + 1) * h]
+    }
+
+    /// Column `i`'s slice directions as `(cos γ, sin γ)` arrays of
+    /// `H + ROW_LANES` rows, the last [`ROW_LANES`] zero: any [`ROW_LANES`]
+    /// consecutive rows from a real row can be read as one run.
+    #[inline]
+    pub fn column_lanes(&self, i: u32) -> (&[f64], &[f64]) {
+        let stride = self.height as usize + ROW_LANES;
+        let range = i as usize * stride..(i as usize + 1) * stride;
+        (&self.lane_cos[range.clone()], &self.lane_sin[range])
     }
 
     /// Unit ray direction of pixel (i, j) in camera coordinates, built from

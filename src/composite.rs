@@ -61,6 +61,115 @@ pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
     Some((l1.max(0.0), l2))
 }
 
+/// `e^(−x)` for `x ≥ 0` (an optical depth), to within a few ulp, in plain
+/// IEEE arithmetic (the same bits on every machine; libm `exp` was a call
+/// per hit and the longest dependency chain of the leaf loop). Depths
+/// beyond 708 give `e^(−708)` (the smallest normal range); a transmittance
+/// that small is zero for every use here. Both renderers use it, through
+/// [`make_hit`].
+///
+/// Reduction `−x = (64k + i) ln 2 / 64 + r`, `|r| ≤ ln 2 / 128`, with the
+/// product split (Cody–Waite) so that it is exact; `m = 64k + i` rounded by
+/// the 1.5·2⁵² trick; `e^r` by its Taylor series to `r⁵/5!` (remainder
+/// below 4e-17 there) in Estrin's form; `2^(i/64)` from a table of
+/// correctly rounded values, `2^k` built in the exponent bits.
+#[inline]
+pub fn exp_neg(x: f64) -> f64 {
+    const ROUND: f64 = 6755399441055744.0; // 1.5 · 2⁵²
+    const INV_LN2_64: f64 = 92.332_482_616_893_66; // 64 / ln 2
+    const LN2_64_HI: f64 = 0.010_830_424_693_267_56; // ln 2 / 64, 32 bits
+    const LN2_64_LO: f64 = 2.981_585_826_985_293_3e-12; // the rest
+    let y = -x.clamp(0.0, 708.0);
+    // m = round(y · 64 / ln 2): t and ROUND share a binade of unit ulp, so
+    // their bit patterns differ by m.
+    let t = y * INV_LN2_64 + ROUND;
+    let m_f = t - ROUND;
+    let m = t.to_bits() as i64 - ROUND.to_bits() as i64;
+    let r = (y - m_f * LN2_64_HI) - m_f * LN2_64_LO;
+    let r2 = r * r;
+    let p = (1.0 + r) + r2 * ((0.5 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0)));
+    // 2^k with k = floor(m / 64) ≥ −1022 here.
+    let scale = f64::from_bits((((m >> 6) + 1023) as u64) << 52);
+    EXP2_64THS[(m & 63) as usize] * p * scale
+}
+
+/// `2^(i/64)`, i = 0..64, correctly rounded.
+const EXP2_64THS: [f64; 64] = {
+    let bits: [u64; 64] = [
+        0x3ff0000000000000,
+        0x3ff02c9a3e778061,
+        0x3ff059b0d3158574,
+        0x3ff0874518759bc8,
+        0x3ff0b5586cf9890f,
+        0x3ff0e3ec32d3d1a2,
+        0x3ff11301d0125b51,
+        0x3ff1429aaea92de0,
+        0x3ff172b83c7d517b,
+        0x3ff1a35beb6fcb75,
+        0x3ff1d4873168b9aa,
+        0x3ff2063b88628cd6,
+        0x3ff2387a6e756238,
+        0x3ff26b4565e27cdd,
+        0x3ff29e9df51fdee1,
+        0x3ff2d285a6e4030b,
+        0x3ff306fe0a31b715,
+        0x3ff33c08b26416ff,
+        0x3ff371a7373aa9cb,
+        0x3ff3a7db34e59ff7,
+        0x3ff3dea64c123422,
+        0x3ff4160a21f72e2a,
+        0x3ff44e086061892d,
+        0x3ff486a2b5c13cd0,
+        0x3ff4bfdad5362a27,
+        0x3ff4f9b2769d2ca7,
+        0x3ff5342b569d4f82,
+        0x3ff56f4736b527da,
+        0x3ff5ab07dd485429,
+        0x3ff5e76f15ad2148,
+        0x3ff6247eb03a5585,
+        0x3ff6623882552225,
+        0x3ff6a09e667f3bcd,
+        0x3ff6dfb23c651a2f,
+        0x3ff71f75e8ec5f74,
+        0x3ff75feb564267c9,
+        0x3ff7a11473eb0187,
+        0x3ff7e2f336cf4e62,
+        0x3ff82589994cce13,
+        0x3ff868d99b4492ed,
+        0x3ff8ace5422aa0db,
+        0x3ff8f1ae99157736,
+        0x3ff93737b0cdc5e5,
+        0x3ff97d829fde4e50,
+        0x3ff9c49182a3f090,
+        0x3ffa0c667b5de565,
+        0x3ffa5503b23e255d,
+        0x3ffa9e6b5579fdbf,
+        0x3ffae89f995ad3ad,
+        0x3ffb33a2b84f15fb,
+        0x3ffb7f76f2fb5e47,
+        0x3ffbcc1e904bc1d2,
+        0x3ffc199bdd85529c,
+        0x3ffc67f12e57d14b,
+        0x3ffcb720dcef9069,
+        0x3ffd072d4a07897c,
+        0x3ffd5818dcfba487,
+        0x3ffda9e603db3285,
+        0x3ffdfc97337b9b5f,
+        0x3ffe502ee78b3ff6,
+        0x3ffea4afa2a490da,
+        0x3ffefa1bee615a27,
+        0x3fff50765b6e4540,
+        0x3fffa7c1819e90d8,
+    ];
+    let mut out = [0.0; 64];
+    let mut i = 0;
+    while i < 64 {
+        out[i] = f64::from_bits(bits[i]);
+        i += 1;
+    }
+    out
+};
+
 /// The hit of a ray on a sphere of radius `r` whose centre is at squared
 /// distance `h2` from the ray (SPEC section 4 steps 1–4), given the chord
 /// from [`chord`], the extinction `sigma` and the sun cosine at the entry.
@@ -74,7 +183,7 @@ pub fn make_hit(
     cos_sun: f64,
     order: u64,
 ) -> Hit {
-    let base = (-sigma * (exit - entry)).exp();
+    let base = exp_neg(sigma * (exit - entry));
     // Modifier f = 1 − h/r fades the sphere towards its rim.
     let f = 1.0 - h2.sqrt() / r;
     Hit {
@@ -261,6 +370,23 @@ impl FrameBuffer {
 mod tests {
     use super::*;
     use crate::scene::Shading;
+
+    /// The polynomial exponential against libm over every depth that
+    /// occurs (and beyond), relative error within a few ulp.
+    #[test]
+    fn exp_neg_matches_libm() {
+        let mut worst = 0.0f64;
+        for k in 0..200_000 {
+            let x = k as f64 * 1e-4 * (1.0 + (k % 7) as f64 * 0.13);
+            let (ours, libm) = (exp_neg(x), (-x).exp());
+            worst = worst.max(((ours - libm) / libm).abs());
+        }
+        assert!(worst < 1e-15, "worst relative error {worst:e}");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert!(exp_neg(1e6) > 0.0 && exp_neg(1e6) < 1e-300);
+        assert_eq!(exp_neg(-3.0), 1.0, "negative depths clamp to 0");
+        assert!((exp_neg(700.0) / (-700.0f64).exp() - 1.0).abs() < 1e-14);
+    }
 
     #[test]
     fn chord_of_centred_ray() {

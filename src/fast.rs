@@ -27,8 +27,9 @@
 //!    lies behind is reached. The final image is that of the full sort.
 //! 4. Each pixel's list is composited front to back at the end of the band.
 
-use crate::camera::{ColumnSlice, Projection};
+use crate::camera::{ColumnSlice, Projection, ROW_LANES};
 use crate::composite::{chord, hit_order, make_hit, sort_hits, FrameBuffer, Hit, PixelAccumulator};
+use crate::lanes;
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use rayon::prelude::*;
@@ -74,28 +75,40 @@ thread_local! {
     static SCRATCH: RefCell<BandScratch> = RefCell::new(BandScratch::default());
 }
 
-/// The pixels of one band being rendered.
+/// The pixels of one band being rendered. Per-pixel arrays are
+/// column-major with a padded column stride (`column * stride + row`,
+/// `stride = H + ROW_LANES`) so that any [`ROW_LANES`] rows from a real row
+/// load as one run; padding pixels are never touched.
 struct BandPixels<'a> {
-    /// Per pixel: the hits that can still be composited, sorted by (entry, order).
+    /// Per pixel: the hits that can still be composited (see [`Self::insert`]).
     hits: &'a mut [Vec<Hit>],
     /// Per pixel: entry of the hit at which the list saturates (infinity
-    /// while it does not). Nothing entering beyond it can matter.
+    /// while it does not; minus infinity in the padding, so that no lane
+    /// there is ever open). Nothing entering beyond it can matter.
     saturation: &'a mut [f64],
     /// Per pixel: `Π T'` over its list (meaningful while not saturated).
     product: &'a mut [f64],
-    /// Per column and block of [`BLOCK`] rows: the largest saturation depth,
-    /// so that a fully saturated block is skipped in one test.
+    /// Per column and aligned block of [`ROW_LANES`] rows: an upper bound of
+    /// the block's saturation depths, so that a closed block is skipped in
+    /// one compare. Saturation depths only fall, so a stale value stays a
+    /// bound; [`covers_open_pixel`] refreshes a block when it reads it.
     block_max: &'a mut [f64],
     blocks: usize,
     /// One bit per pixel that holds hits; `words` u64 a column.
     touched: &'a mut [u64],
-    height: usize,
+    stride: usize,
     words: usize,
     min_t: f64,
     occlusion: bool,
 }
 
 impl BandPixels<'_> {
+    /// The saturation depths of band column `cl`, padding included.
+    #[inline]
+    fn saturation_column(&self, cl: usize) -> &[f64] {
+        &self.saturation[cl * self.stride..(cl + 1) * self.stride]
+    }
+
     /// Adds a hit to pixel (cl, j). Until the pixel saturates its list is
     /// kept unsorted, with the product of all its `T'` (order does not
     /// matter for whether it can saturate); once that product reaches
@@ -103,35 +116,40 @@ impl BandPixels<'_> {
     /// prefix product first reaches `min_t` (exactly the product compositing
     /// will form, in the same order), and from then on kept sorted.
     #[inline]
-    fn insert(&mut self, cl: usize, j: u32, hit: Hit) {
-        let px = cl * self.height + j as usize;
+    fn insert(&mut self, cl: usize, j: usize, hit: Hit) {
+        let px = cl * self.stride + j;
         let list = &mut self.hits[px];
         // Mark the pixel on its first hit only (a list never empties before
         // the flush: a cut keeps the saturating hit).
         if list.is_empty() {
-            self.touched[cl * self.words + j as usize / 64] |= 1 << (j % 64);
+            self.touched[cl * self.words + j / 64] |= 1 << (j % 64);
         }
         if !self.occlusion || self.min_t <= 0.0 {
             list.push(hit);
             return;
         }
-        if self.saturation[px] == f64::INFINITY {
+        let from = if self.saturation[px] == f64::INFINITY {
             list.push(hit);
             self.product[px] *= hit.transmittance;
             if self.product[px] > self.min_t {
                 return;
             }
             sort_hits(list);
+            0
         } else {
-            // Saturated lists are short and sorted: insert in place.
+            // Saturated lists are sorted: insert in place (hits arrive
+            // nearly front to back, so from the end).
             let mut at = list.len();
             while at > 0 && hit.before(&list[at - 1]) {
                 at -= 1;
             }
             list.insert(at, hit);
-        }
-        let mut t = 1.0;
-        let Some(n) = list.iter().position(|h| {
+            at
+        };
+        // The prefix product before `from` is above min_t (the list was
+        // unsaturated there); find where it first reaches min_t.
+        let mut t = list[..from].iter().fold(1.0, |t, h| t * h.transmittance);
+        let Some(n) = list[from..].iter().position(|h| {
             t *= h.transmittance;
             t <= self.min_t
         }) else {
@@ -139,19 +157,10 @@ impl BandPixels<'_> {
             self.product[px] = t;
             return;
         };
-        list.truncate(n + 1);
-        self.saturation[px] = list[n].entry;
-        // The block's largest saturation can only have fallen.
-        let b = j as usize / BLOCK;
-        let col = &self.saturation[cl * self.height..(cl + 1) * self.height];
-        let rows = &col[b * BLOCK..((b + 1) * BLOCK).min(self.height)];
-        self.block_max[cl * self.blocks + b] =
-            rows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        list.truncate(from + n + 1);
+        self.saturation[px] = list[from + n].entry;
     }
 }
-
-/// Rows per block of the block maxima of saturation depth.
-const BLOCK: usize = 8;
 
 /// The frame-buffer pieces one band owns: per image row, its columns.
 /// Built by splitting every row of the frame at band boundaries, so bands
@@ -258,22 +267,26 @@ fn render_band(
     let started = std::time::Instant::now();
 
     // Reset the band (hit lists are left empty by the previous flush).
-    let n_pixels = columns as usize * h;
+    let stride = h + ROW_LANES;
+    let n_pixels = columns as usize * stride;
     let words = h.div_ceil(64);
     if scratch.hits.len() < n_pixels {
         scratch.hits.resize_with(n_pixels, Vec::new);
     }
     scratch.saturation.clear();
     scratch.saturation.resize(n_pixels, f64::INFINITY);
+    for col in scratch.saturation.chunks_exact_mut(stride) {
+        col[h..].fill(f64::NEG_INFINITY);
+    }
     scratch.product.clear();
     scratch.product.resize(n_pixels, 1.0);
-    let blocks = h.div_ceil(BLOCK);
+    scratch.touched.clear();
+    scratch.touched.resize(columns as usize * words, 0);
+    let blocks = h.div_ceil(ROW_LANES);
     scratch.block_max.clear();
     scratch
         .block_max
         .resize(columns as usize * blocks, f64::INFINITY);
-    scratch.touched.clear();
-    scratch.touched.resize(columns as usize * words, 0);
     let mut px = BandPixels {
         hits: &mut scratch.hits[..n_pixels],
         saturation: &mut scratch.saturation,
@@ -281,7 +294,7 @@ fn render_band(
         block_max: &mut scratch.block_max,
         blocks,
         touched: &mut scratch.touched,
-        height: h,
+        stride,
         words,
         min_t,
         occlusion: opts.occlusion,
@@ -308,7 +321,7 @@ fn render_band(
         let Some((cols, rows)) = band_rect(c, s.bound()) else {
             continue;
         };
-        if opts.occlusion && !covers_open_pixel(&px, cols, rows, key) {
+        if opts.occlusion && !covers_open_pixel(&mut px, cols, rows, key) {
             // Every pixel the subtree can reach is saturated in front of it.
             stats.subtrees_culled += 1;
             continue;
@@ -351,7 +364,7 @@ fn render_band(
         let (cl, row0) = (w / words, (w % words) * 64);
         while bits != 0 {
             let j = row0 + bits.trailing_zeros() as usize;
-            let k = cl * h + j;
+            let k = cl * stride + j;
             bits &= bits - 1;
             let mut acc = PixelAccumulator::default();
             if px.saturation[k] == f64::INFINITY {
@@ -391,16 +404,28 @@ fn render_leaf(
     let c = s.center;
     let r = s.radius;
     let r2 = r * r;
-    let q = c.length_squared() - r2;
-    let key = entry_bound(s);
-    let c_sun = c.dot(sun);
-    let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
+    let mut leaf = LeafLanes {
+        a: 0.0,
+        b: c.y,
+        d2: 0.0,
+        q: c.length_squared() - r2,
+        r,
+        r2,
+        sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
+        sun_a: 0.0,
+        sun_y: sun.y,
+        c_sun: c.dot(sun),
+        key: if px.occlusion {
+            entry_bound(s)
+        } else {
+            f64::NEG_INFINITY
+        },
+    };
     let order = hit_order(ci, s.index);
     // A sphere a few rows tall takes its bounding rows in every column (the
-    // chord test rejects the corners); a taller one gets the exact rows of its
-    // circle in each slice (seed step 4).
+    // chord test rejects the corners, a lane each); a taller one gets the
+    // exact rows of its circle in each slice (seed step 4).
     let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
-    let h = px.height;
     for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
         stats.spheres_tested += 1;
         // Slice test (seed eqs. 1–3).
@@ -408,74 +433,147 @@ fn render_leaf(
         if d.abs() >= r {
             continue;
         }
-        let d2 = d * d;
-        let a = slice.forward_coordinate(c);
-        let b_coord = c.y;
+        leaf.d2 = d * d;
+        leaf.a = slice.forward_coordinate(c);
         let i = first + cl as u32;
         let (j0, j1) = if exact_rows {
-            match proj.rows_for_circle(i, a, b_coord, (r2 - d2).sqrt()) {
+            match proj.rows_for_circle(i, leaf.a, leaf.b, (r2 - leaf.d2).sqrt()) {
                 Some(rows) => rows,
                 None => continue,
             }
         } else {
             rect_rows
         };
-        let dirs = proj.column_slice_directions(i);
+        let (cos_col, sin_col) = proj.column_lanes(i);
         // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
-        let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-        let visit_key = if px.occlusion { key } else { f64::NEG_INFINITY };
+        leaf.sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
+        let (j0, j1) = (j0 as usize, j1 as usize);
         let mut j = j0;
         while j <= j1 {
-            let b = j as usize / BLOCK;
-            let end = (((b + 1) * BLOCK) as u32 - 1).min(j1);
-            if visit_key <= px.block_max[cl * px.blocks + b] {
-                for j in j..=end {
-                    let saturation = px.saturation[cl * h + j as usize];
-                    if key > saturation {
-                        continue;
-                    }
-                    let [cg, sg] = dirs[j as usize];
-                    // Nearest-approach distance and in-slice offset of the centre.
-                    let p = a * cg + b_coord * sg;
-                    let e = a * sg - b_coord * cg;
-                    let h2 = d2 + e * e;
-                    if let Some((entry, exit)) = chord(p, h2, q, r2) {
-                        stats.hits_computed += 1;
-                        if entry > saturation {
-                            continue;
-                        }
-                        let cos_sun = (entry * (cg * sun_a + sg * sun.y) - c_sun) / r;
-                        px.insert(cl, j, make_hit(entry, exit, h2, r, sigma, cos_sun, order));
+            let run = j..j + ROW_LANES;
+            let sat_col = px.saturation_column(cl);
+            let mut bits = leaf.candidates(
+                cos_col[run.clone()].try_into().unwrap(),
+                sin_col[run.clone()].try_into().unwrap(),
+                sat_col[run].try_into().unwrap(),
+                (j1 - j + 1).min(ROW_LANES),
+            );
+            while bits != 0 {
+                let row = j + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if let Some(hit) = leaf.hit(cos_col[row], sin_col[row], order) {
+                    stats.hits_computed += 1;
+                    if hit.entry <= px.saturation_column(cl)[row] {
+                        px.insert(cl, row, hit);
                     }
                 }
             }
-            j = end + 1;
+            j += ROW_LANES;
         }
+    }
+}
+
+/// One rendered sphere seen from one column's slice: what its rows share.
+struct LeafLanes {
+    /// Centre in slice coordinates (forward `a`, up `b`) and squared
+    /// distance `d²` from the slice plane (seed eqs. 1–4).
+    a: f64,
+    b: f64,
+    d2: f64,
+    /// `|c|² − r²`, `r`, `r²`.
+    q: f64,
+    r: f64,
+    r2: f64,
+    /// Extinction of the sphere's level.
+    sigma: f64,
+    /// The sun in slice coordinates (`w·sun = cosγ sun_a + sinγ sun_y`) and
+    /// `c·sun`.
+    sun_a: f64,
+    sun_y: f64,
+    c_sun: f64,
+    /// Entry bound `|c| − r` (minus infinity without occlusion).
+    key: f64,
+}
+
+impl LeafLanes {
+    /// Which of [`ROW_LANES`] consecutive rows, of which the first `n` are
+    /// wanted, can hold a hit (seed step 5's discriminant, and occlusion):
+    /// the ray `(cos γ, sin γ)` passes closer than `r` to the centre, and
+    /// the pixel's saturation depth is not in front of the sphere. Straight
+    /// compares over the lanes (the compiler makes them SIMD) and one bit
+    /// per lane, so that the per-row branches of the chord are taken only
+    /// by rows that meet the sphere.
+    #[inline(always)]
+    fn candidates(
+        &self,
+        cos_g: &[f64; ROW_LANES],
+        sin_g: &[f64; ROW_LANES],
+        saturation: &[f64; ROW_LANES],
+        n: usize,
+    ) -> u32 {
+        let wanted = (1u32 << n) - 1;
+        wanted
+            & lanes::open_rows(self.key, saturation)
+            & lanes::near_rows(self.a, self.b, self.d2, self.r2, cos_g, sin_g)
+    }
+
+    /// Seed steps 5–6 for one candidate row: the chord by the stable eq. 5
+    /// ([`crate::composite::chord`]) and the hit
+    /// ([`crate::composite::make_hit`]'s arithmetic, with the sun cosine
+    /// at the entry point). `None` when the sphere lies behind the eye.
+    #[inline(always)]
+    fn hit(&self, cg: f64, sg: f64, order: u64) -> Option<Hit> {
+        // Nearest-approach distance and in-slice offset of the centre.
+        let p = self.a * cg + self.b * sg;
+        let e = self.a * sg - self.b * cg;
+        let h2 = self.d2 + e * e;
+        let (entry, exit) = chord(p, h2, self.q, self.r2)?;
+        let cos_sun = (entry * (cg * self.sun_a + sg * self.sun_y) - self.c_sun) / self.r;
+        Some(make_hit(
+            entry, exit, h2, self.r, self.sigma, cos_sun, order,
+        ))
     }
 }
 
 /// Whether some pixel of the bounding rectangle (band columns `cl0..=cl1`,
 /// rows `j0..=j1`) of a subtree whose entry bound is `key` can still change:
-/// its saturation depth is not in front of `key`.
+/// its saturation depth is not in front of `key`. Per column, aligned
+/// blocks of [`ROW_LANES`] rows: a block whose bound is in front of `key`
+/// is closed in one compare; otherwise its bound is refreshed from its rows
+/// (one run of compares) and, if still open, its rows in the rectangle are
+/// looked at.
 #[inline]
 fn covers_open_pixel(
-    px: &BandPixels,
+    px: &mut BandPixels,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),
     key: f64,
 ) -> bool {
     let (j0, j1) = (rows.0 as usize, rows.1 as usize);
-    let (b0, b1) = (j0 / BLOCK, j1 / BLOCK);
-    (cl0..=cl1).any(|cl| {
-        let col = &px.saturation[cl * px.height..(cl + 1) * px.height];
-        let maxima = &px.block_max[cl * px.blocks + b0..=cl * px.blocks + b1];
-        // Block maxima first (one compare per block), rows only in open blocks.
-        maxima.iter().enumerate().any(|(k, &m)| {
-            key <= m && {
-                let b = b0 + k;
-                let rows = (b * BLOCK).max(j0)..=((b + 1) * BLOCK - 1).min(j1);
-                col[rows].iter().any(|&sat| key <= sat)
+    let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
+    for cl in cl0..=cl1 {
+        for b in b0..=b1 {
+            let bound = &mut px.block_max[cl * px.blocks + b];
+            if key > *bound {
+                continue;
             }
-        })
-    })
+            let at = cl * px.stride + b * ROW_LANES;
+            let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
+            let m = lanes::run_max(run);
+            *bound = m;
+            if key > m {
+                continue;
+            }
+            // The block's rows inside the rectangle.
+            let row0 = b * ROW_LANES;
+            let lo = j0.saturating_sub(row0);
+            let hi = (j1 - row0).min(ROW_LANES - 1);
+            let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
+            let open = lanes::open_rows(key, run) & in_rect != 0;
+            if open {
+                return true;
+            }
+        }
+    }
+    false
 }

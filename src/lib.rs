@@ -6,7 +6,8 @@
 //! (frames of reference and projection), [`scene`] (what a frame renders),
 //! [`fast`] and [`classic`] (the two algorithms: classification and
 //! intersection), [`composite`] (hits and compositing), [`render`] (one
-//! interface over both).
+//! interface over both); [`lanes`] holds the fast renderer's per-run SIMD
+//! tests.
 #![warn(missing_docs)]
 
 pub mod bench;
@@ -17,6 +18,7 @@ pub mod composite;
 pub mod config;
 pub mod fast;
 pub mod frames;
+pub mod lanes;
 pub mod model;
 pub mod output;
 pub mod path;
