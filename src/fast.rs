@@ -32,8 +32,9 @@ use crate::composite::{chord, hit_order, make_hit, sort_hits, FrameBuffer, Hit, 
 use crate::lanes;
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
-use rayon::prelude::*;
 use std::cell::RefCell;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 /// Tuning of the fast renderer. Neither field changes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -192,10 +193,16 @@ fn entry_bound(s: &Sphere) -> f64 {
 
 /// Renders one frame with the fast algorithm on the current rayon pool into
 /// `fb`, which is reshaped to the image size; every pixel is overwritten.
-/// Reusing one buffer from frame to frame spares the 20 bytes per pixel of
+/// `schedule` carries band costs from the last frame (see
+/// [`BandSchedule`]). Reusing one buffer from frame to frame spares the 20 bytes per pixel of
 /// fresh pages (at 800×600, allocation and page faults cost about as much
 /// as rendering a sparse frame).
-pub fn render_into(frame: &FrameSetup, opts: FastOptions, fb: &mut FrameBuffer) -> RenderStats {
+pub fn render_into(
+    frame: &FrameSetup,
+    opts: FastOptions,
+    fb: &mut FrameBuffer,
+    schedule: &mut BandSchedule,
+) -> RenderStats {
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
@@ -217,33 +224,77 @@ pub fn render_into(frame: &FrameSetup, opts: FastOptions, fb: &mut FrameBuffer) 
             t.depth.push(d);
         }
     }
-    targets
-        .into_par_iter()
-        .enumerate()
-        .map(|(b, mut target)| {
-            let first = b as u32 * bw;
-            let columns = bw.min(w - first);
-            SCRATCH.with(|s| {
-                render_band(
-                    frame,
-                    opts,
-                    first,
-                    columns,
-                    &mut target,
-                    &mut s.borrow_mut(),
-                )
-            })
-        })
-        .reduce(RenderStats::default, |mut a, b| {
-            a += b;
-            a
-        })
+    // Costliest bands first (by the last frame's costs), each thread
+    // pulling the next band when done: greedy longest-first scheduling,
+    // which left rayon's halving split ~15% short of two cores.
+    let order = schedule.order(bands);
+    let slots: Vec<Mutex<Option<(usize, BandTarget)>>> = {
+        let mut targets: Vec<Option<BandTarget>> = targets.into_iter().map(Some).collect();
+        order
+            .iter()
+            .map(|&b| Mutex::new(targets[b].take().map(|t| (b, t))))
+            .collect()
+    };
+    let next = AtomicUsize::new(0);
+    let costs: Vec<AtomicU64> = (0..bands).map(|_| AtomicU64::new(0)).collect();
+    let totals = Mutex::new(RenderStats::default());
+    rayon::scope(|scope| {
+        for _ in 0..rayon::current_num_threads().min(bands) {
+            scope.spawn(|_| {
+                let mut stats = RenderStats::default();
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(slot) = slots.get(k) else { break };
+                    let Some((b, mut target)) = slot.lock().unwrap().take() else {
+                        continue;
+                    };
+                    let first = b as u32 * bw;
+                    let columns = bw.min(w - first);
+                    let started = std::time::Instant::now();
+                    stats += SCRATCH.with(|s| {
+                        render_band(
+                            frame,
+                            opts,
+                            first,
+                            columns,
+                            &mut target,
+                            &mut s.borrow_mut(),
+                        )
+                    });
+                    costs[b].store(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                }
+                *totals.lock().unwrap() += stats;
+            });
+        }
+    });
+    schedule.cost_ns = costs.into_iter().map(AtomicU64::into_inner).collect();
+    totals.into_inner().unwrap()
+}
+
+/// What the fast renderer keeps from frame to frame to schedule its bands:
+/// each band's render time in the last frame, so that the costliest start
+/// first. It changes the order of work only, never the image.
+#[derive(Clone, Debug, Default)]
+pub struct BandSchedule {
+    cost_ns: Vec<u64>,
+}
+
+impl BandSchedule {
+    /// Band indices costliest first (ties and bands without history in
+    /// index order).
+    fn order(&self, bands: usize) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..bands).collect();
+        if self.cost_ns.len() == bands {
+            order.sort_by_key(|&b| std::cmp::Reverse(self.cost_ns[b]));
+        }
+        order
+    }
 }
 
 /// [`render_into`] a new frame buffer.
 pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStats) {
     let mut fb = FrameBuffer::new(0, 0);
-    let stats = render_into(frame, opts, &mut fb);
+    let stats = render_into(frame, opts, &mut fb, &mut BandSchedule::default());
     (fb, stats)
 }
 

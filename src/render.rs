@@ -2,9 +2,9 @@
 //! and work counters out, on a thread pool of a chosen size.
 
 use crate::composite::FrameBuffer;
-use crate::fast::FastOptions;
+use crate::fast::{BandSchedule, FastOptions};
 use crate::scene::{Algorithm, FrameSetup, RenderStats};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Error building a renderer.
 #[derive(Debug, thiserror::Error)]
@@ -26,6 +26,9 @@ pub struct Renderer {
     algorithm: Algorithm,
     fast: FastOptions,
     pool: Arc<rayon::ThreadPool>,
+    /// Band costs of the last fast frame. A clone rendering at the same
+    /// time finds it locked and schedules without history (no waiting).
+    schedule: Arc<Mutex<BandSchedule>>,
 }
 
 impl Renderer {
@@ -40,6 +43,7 @@ impl Renderer {
             algorithm,
             fast: FastOptions::default(),
             pool: Arc::new(pool),
+            schedule: Arc::default(),
         })
     }
 
@@ -71,7 +75,12 @@ impl Renderer {
     /// fresh pages per frame; what a real-time loop does).
     pub fn render_into(&self, frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
         self.pool.install(|| match self.algorithm {
-            Algorithm::Fast => crate::fast::render_into(frame, self.fast, fb),
+            Algorithm::Fast => match self.schedule.try_lock() {
+                Ok(mut schedule) => crate::fast::render_into(frame, self.fast, fb, &mut schedule),
+                Err(_) => {
+                    crate::fast::render_into(frame, self.fast, fb, &mut BandSchedule::default())
+                }
+            },
             Algorithm::Classic => crate::classic::render_into(frame, fb),
         })
     }

@@ -291,3 +291,27 @@ fn render_into_overwrites_every_pixel() {
         }
     }
 }
+
+/// The fast renderer schedules bands by the last frame's costs: a renderer
+/// with history (of this frame or another) gives the same bits as a new one.
+#[test]
+fn band_schedule_never_changes_the_image() {
+    use cloudslice::fast::FastOptions;
+    let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(6)], 0.2);
+    let frame = s.frame(table1_pose(), 0.0);
+    let other = s.frame(
+        CameraPose::from_attitude(DVec3::new(300.0, 50.0, -2500.0), -10.0, 2.0, 0.0),
+        0.0,
+    );
+    let r = Renderer::new(Algorithm::Fast, 3)
+        .unwrap()
+        .with_fast_options(FastOptions {
+            band_width: 8,
+            occlusion: true,
+        });
+    let (first, _) = r.render(&frame);
+    let (again, _) = r.render(&frame);
+    r.render(&other);
+    let (after_other, _) = r.render(&frame);
+    assert!(first == again && again == after_other);
+}
