@@ -22,7 +22,8 @@ impl Hit {
     /// Sort key: entry distance, then the tie-break order.
     #[inline]
     pub fn before(&self, other: &Hit) -> bool {
-        self.entry < other.entry || (self.entry == other.entry && self.order < other.order)
+        // `|` and `&`: no branch (the compare feeds sorted insertions).
+        (self.entry < other.entry) | ((self.entry == other.entry) & (self.order < other.order))
     }
 }
 

@@ -129,37 +129,35 @@ impl BandPixels<'_> {
             list.push(hit);
             return;
         }
-        let from = if self.saturation[px] == f64::INFINITY {
+        if self.saturation[px] == f64::INFINITY {
             list.push(hit);
             self.product[px] *= hit.transmittance;
             if self.product[px] > self.min_t {
                 return;
             }
             sort_hits(list);
-            0
         } else {
-            // Saturated lists are sorted: insert in place (hits arrive
-            // nearly front to back, so from the end).
-            let mut at = list.len();
-            while at > 0 && hit.before(&list[at - 1]) {
-                at -= 1;
-            }
+            // Saturated lists are sorted: the hit goes after every hit
+            // before it (counted without an early exit: no mispredicted
+            // loop end per insert).
+            let at = list.iter().map(|h| h.before(&hit) as usize).sum();
             list.insert(at, hit);
-            at
-        };
-        // The prefix product before `from` is above min_t (the list was
-        // unsaturated there); find where it first reaches min_t.
-        let mut t = list[..from].iter().fold(1.0, |t, h| t * h.transmittance);
-        let Some(n) = list[from..].iter().position(|h| {
+        }
+        // The prefix products in compositing order never rise, so the
+        // number of them above min_t is the index of the saturating hit.
+        let mut t = 1.0;
+        let mut above = 0;
+        for h in list.iter() {
             t *= h.transmittance;
-            t <= self.min_t
-        }) else {
+            above += (t > self.min_t) as usize;
+        }
+        if above == list.len() {
             // Rounding in another order kept it just above: not saturated.
             self.product[px] = t;
             return;
-        };
-        list.truncate(from + n + 1);
-        self.saturation[px] = list[from + n].entry;
+        }
+        list.truncate(above + 1);
+        self.saturation[px] = list[above].entry;
     }
 }
 
@@ -383,21 +381,25 @@ fn render_band(
             );
             continue;
         }
-        // Children nearest first: pushed farthest first onto the stack.
-        let mut kids = [(0.0f64, s); 5];
+        // Children nearest first: pushed farthest first onto the stack,
+        // placed by rank (how many go before each) rather than by an
+        // insertion sort, whose compares mispredicted half the time.
+        let mut met = [(0.0f64, s); 5];
         let mut n = 0;
         for child in frame.children(ci, &s) {
             stats.spheres_tested += 1;
             if band_meets(&edge0, &edge1, child.center, child.bound()) {
-                let k = entry_bound(&child);
-                let mut at = n;
-                while at > 0 && kids[at - 1].0 < k {
-                    kids[at] = kids[at - 1];
-                    at -= 1;
-                }
-                kids[at] = (k, child);
+                met[n] = (entry_bound(&child), child);
                 n += 1;
             }
+        }
+        let mut kids = met;
+        for a in 0..n {
+            // Farther first; ties in generation order (a total order).
+            let rank: usize = (0..n)
+                .map(|b| ((met[b].0 > met[a].0) | ((met[b].0 == met[a].0) & (b < a))) as usize)
+                .sum();
+            kids[rank] = met[a];
         }
         stack.extend(kids[..n].iter().map(|&(_, child)| (cloud, child)));
     }
