@@ -57,8 +57,14 @@ impl Default for FastOptions {
     }
 }
 
-/// Spheres taller than this many rows get exact per-column row ranges.
-const EXACT_ROWS_ABOVE: u32 = 12;
+/// Spheres taller than this many rows get exact per-column row ranges
+/// (seed step 4). Below, the bounding rows in runs of [`ROW_LANES`] with
+/// the lane test are cheaper than the exact range's square root and
+/// divisions (table1, 1 thread: from 12 to 64 rows, level 6 28 -> 22 ms,
+/// level 8 unchanged; exact rows everywhere made level 8 78 ms against 61).
+/// The exact rows stay for large spheres, where a rectangle wastes up to
+/// 1 − π/4 of its runs.
+const EXACT_ROWS_ABOVE: u32 = 64;
 
 /// Per-thread scratch, reused from band to band and frame to frame. Pixels
 /// are column-major within the band (`column * H + row`).
