@@ -387,9 +387,11 @@ impl Projection {
     }
 
     /// The sphere's bounding rectangle on the image: `(columns, rows)`,
-    /// inclusive, as [`Projection::columns_for_sphere`] and
-    /// [`Projection::rows_for_sphere`] give them, with one shared reciprocal
-    /// for a pinhole sphere wholly in front (the common case).
+    /// inclusive, conservative (every pixel whose ray meets the sphere is
+    /// inside). For a pinhole sphere wholly in front (the common case): the
+    /// pixel centres between its tangent planes, with one shared reciprocal;
+    /// otherwise [`Projection::columns_for_sphere`] and
+    /// [`Projection::rows_for_sphere`], widened by a pixel.
     #[inline]
     pub fn screen_rect(&self, c: DVec3, r: f64) -> Option<((u32, u32), (u32, u32))> {
         // Pinhole rays all run towards +z: a sphere wholly behind the
@@ -414,11 +416,15 @@ impl Projection {
         let col_hi = ((c.x * c.z + su) * inv) * kx + (0.5 * w - 0.5);
         let row_lo = (0.5 * h - 0.5) - ((c.y * c.z + sv) * inv) * ky;
         let row_hi = (0.5 * h - 0.5) - ((c.y * c.z - sv) * inv) * ky;
-        // The same widened, clipped indices as the other paths, in integers.
-        let i0 = ceil_minus_one(col_lo).max(0);
-        let i1 = floor_plus_one(col_hi).min(self.width as i64 - 1);
-        let j0 = ceil_minus_one(row_lo).max(0);
-        let j1 = floor_plus_one(row_hi).min(self.height as i64 - 1);
+        // The pixel centres inside [lo, hi], clipped: the tangent planes are
+        // exact, so only rounding needs a margin (RECT_MARGIN, far above
+        // the ~1e-11 px error of these few operations). Not the other
+        // paths' one-pixel widening: at level 8 a 7-row sphere would take
+        // 9 rows, two runs of ROW_LANES instead of one.
+        let i0 = ceil_minus_one(col_lo - RECT_MARGIN + 1.0).max(0);
+        let i1 = floor_plus_one(col_hi + RECT_MARGIN - 1.0).min(self.width as i64 - 1);
+        let j0 = ceil_minus_one(row_lo - RECT_MARGIN + 1.0).max(0);
+        let j1 = floor_plus_one(row_hi + RECT_MARGIN - 1.0).min(self.height as i64 - 1);
         if i0 <= i1 && j0 <= j1 {
             Some(((i0 as u32, i1 as u32), (j0 as u32, j1 as u32)))
         } else {
@@ -514,6 +520,9 @@ impl Projection {
         self.rows_for_slopes(i, b_lo, b_hi)
     }
 }
+
+/// Margin, in pixels, of [`Projection::screen_rect`]'s exact rectangle.
+const RECT_MARGIN: f64 = 1e-6;
 
 /// `x.floor()` for the pixel-index range, without the libm call that
 /// baseline x86-64 needs (no SSE4.1 `roundsd`). Values far outside the
