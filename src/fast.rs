@@ -22,9 +22,12 @@
 //!    lower the product and move the exit earlier; so it is not stored, the
 //!    list is cut after the saturating hit, and a subtree whose entry bound
 //!    `|c| − R` lies beyond the saturation depth of every pixel under its
-//!    bounding rectangle is dropped whole. Nodes are visited depth first,
-//!    nearest child first, so that the front saturates pixels before what
-//!    lies behind is reached. The final image is that of the full sort.
+//!    bounding rectangle is dropped whole. Nodes are visited best first
+//!    (a priority queue on the entry bound), so that the front saturates
+//!    pixels before what lies behind is reached; depth first, nearest child
+//!    first, computed 1.5× the hits (table1 level 8: 0.71 M against
+//!    0.46 M) and took 1.25× as long. The final image is that of the full
+//!    sort.
 //! 4. Each pixel's list is composited front to back at the end of the band.
 
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
@@ -33,6 +36,7 @@ use crate::lanes;
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
+use std::collections::BinaryHeap;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -70,7 +74,7 @@ const EXACT_ROWS_ABOVE: u32 = 64;
 /// are column-major within the band (`column * H + row`).
 #[derive(Default)]
 struct BandScratch {
-    stack: Vec<(u32, Sphere)>,
+    queue: BinaryHeap<Pending>,
     hits: Vec<Vec<Hit>>,
     saturation: Vec<f64>,
     product: Vec<f64>,
@@ -164,6 +168,50 @@ impl BandPixels<'_> {
         }
         list.truncate(above + 1);
         self.saturation[px] = list[above].entry;
+    }
+}
+
+/// A node waiting in the band's best-first queue.
+struct Pending {
+    /// Its entry bound ([`entry_bound`]): the queue pops the smallest.
+    key: f64,
+    cloud: u32,
+    sphere: Sphere,
+}
+
+impl Pending {
+    fn new(cloud: u32, sphere: Sphere) -> Self {
+        Pending {
+            key: entry_bound(&sphere),
+            cloud,
+            sphere,
+        }
+    }
+}
+
+impl PartialEq for Pending {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == std::cmp::Ordering::Equal
+    }
+}
+
+impl Eq for Pending {}
+
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+impl Ord for Pending {
+    /// Reversed, for `BinaryHeap`'s max-first pop: the smallest key first,
+    /// ties by cloud and sphere index (a total order, so the work done is
+    /// the same on every run; the image never depends on it).
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        o.key
+            .total_cmp(&self.key)
+            .then(o.cloud.cmp(&self.cloud))
+            .then(o.sphere.index.cmp(&self.sphere.index))
     }
 }
 
@@ -354,12 +402,12 @@ fn render_band(
         min_t,
         occlusion: opts.occlusion,
     };
-    let stack = &mut scratch.stack;
-    stack.clear();
+    let queue = &mut scratch.queue;
+    queue.clear();
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            stack.push((ci as u32, cloud.root));
+            queue.push(Pending::new(ci as u32, cloud.root));
         }
     }
     // A sphere's bounding rectangle: band columns (local) and rows.
@@ -369,7 +417,10 @@ fn render_band(
         (lo <= hi).then(|| (((lo - first) as usize, (hi - first) as usize), rows))
     };
 
-    while let Some((cloud, s)) = stack.pop() {
+    while let Some(Pending {
+        cloud, sphere: s, ..
+    }) = queue.pop()
+    {
         let ci = cloud as usize;
         let c = s.center;
         let key = entry_bound(&s);
@@ -387,27 +438,12 @@ fn render_band(
             );
             continue;
         }
-        // Children nearest first: pushed farthest first onto the stack,
-        // placed by rank (how many go before each) rather than by an
-        // insertion sort, whose compares mispredicted half the time.
-        let mut met = [(0.0f64, s); 5];
-        let mut n = 0;
         for child in frame.children(ci, &s) {
             stats.spheres_tested += 1;
             if band_meets(&edge0, &edge1, child.center, child.bound()) {
-                met[n] = (entry_bound(&child), child);
-                n += 1;
+                queue.push(Pending::new(cloud, child));
             }
         }
-        let mut kids = met;
-        for a in 0..n {
-            // Farther first; ties in generation order (a total order).
-            let rank: usize = (0..n)
-                .map(|b| ((met[b].0 > met[a].0) | ((met[b].0 == met[a].0) & (b < a))) as usize)
-                .sum();
-            kids[rank] = met[a];
-        }
-        stack.extend(kids[..n].iter().map(|&(_, child)| (cloud, child)));
     }
 
     // Everything is found: composite each pixel's list front to back.
