@@ -26,8 +26,10 @@
 //!    (a priority queue on the entry bound), so that the front saturates
 //!    pixels before what lies behind is reached; depth first, nearest child
 //!    first, computed 1.5× the hits (table1 level 8: 0.71 M against
-//!    0.46 M) and took 1.25× as long. The final image is that of the full
-//!    sort.
+//!    0.46 M) and took 1.25× as long. Leaves are not queued: a node's leaf
+//!    children are rendered when it is taken, nearest first (a few more
+//!    hits, much less queue work: level 10 −22% instructions, level 8
+//!    −7%). The final image is that of the full sort.
 //! 4. Each pixel's list is composited front to back at the end of the band.
 
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
@@ -36,6 +38,7 @@ use crate::lanes;
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -74,7 +77,8 @@ const EXACT_ROWS_ABOVE: u32 = 64;
 /// are column-major within the band (`column * H + row`).
 #[derive(Default)]
 struct BandScratch {
-    queue: BinaryHeap<Pending>,
+    queue: BinaryHeap<Reverse<(u64, u32)>>,
+    pending: Vec<(u32, Sphere)>,
     hits: Vec<Vec<Hit>>,
     saturation: Vec<f64>,
     product: Vec<f64>,
@@ -168,50 +172,6 @@ impl BandPixels<'_> {
         }
         list.truncate(above + 1);
         self.saturation[px] = list[above].entry;
-    }
-}
-
-/// A node waiting in the band's best-first queue.
-struct Pending {
-    /// Its entry bound ([`entry_bound`]): the queue pops the smallest.
-    key: f64,
-    cloud: u32,
-    sphere: Sphere,
-}
-
-impl Pending {
-    fn new(cloud: u32, sphere: Sphere) -> Self {
-        Pending {
-            key: entry_bound(&sphere),
-            cloud,
-            sphere,
-        }
-    }
-}
-
-impl PartialEq for Pending {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == std::cmp::Ordering::Equal
-    }
-}
-
-impl Eq for Pending {}
-
-impl PartialOrd for Pending {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-
-impl Ord for Pending {
-    /// Reversed, for `BinaryHeap`'s max-first pop: the smallest key first,
-    /// ties by cloud and sphere index (a total order, so the work done is
-    /// the same on every run; the image never depends on it).
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        o.key
-            .total_cmp(&self.key)
-            .then(o.cloud.cmp(&self.cloud))
-            .then(o.sphere.index.cmp(&self.sphere.index))
     }
 }
 
@@ -404,10 +364,22 @@ fn render_band(
     };
     let queue = &mut scratch.queue;
     queue.clear();
+    let pending = &mut scratch.pending;
+    pending.clear();
+    // The queue holds (entry bound's bits, arena slot): entry bounds are
+    // never negative, so their bit patterns order as the values do, and
+    // slots (push order, the same on every run) break ties.
+    let enqueue = |queue: &mut BinaryHeap<Reverse<(u64, u32)>>,
+                   pending: &mut Vec<(u32, Sphere)>,
+                   cloud: u32,
+                   s: Sphere| {
+        queue.push(Reverse((entry_bound(&s).to_bits(), pending.len() as u32)));
+        pending.push((cloud, s));
+    };
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            queue.push(Pending::new(ci as u32, cloud.root));
+            enqueue(queue, pending, ci as u32, cloud.root);
         }
     }
     // A sphere's bounding rectangle: band columns (local) and rows.
@@ -417,10 +389,8 @@ fn render_band(
         (lo <= hi).then(|| (((lo - first) as usize, (hi - first) as usize), rows))
     };
 
-    while let Some(Pending {
-        cloud, sphere: s, ..
-    }) = queue.pop()
-    {
+    while let Some(Reverse((_, slot))) = queue.pop() {
+        let (cloud, s) = pending[slot as usize];
         let ci = cloud as usize;
         let c = s.center;
         let key = entry_bound(&s);
@@ -438,11 +408,34 @@ fn render_band(
             );
             continue;
         }
+        // Leaf children are rendered at once, nearest first; the others
+        // wait in the queue.
+        let mut leaves = [(0.0f64, s); 5];
+        let mut n = 0;
         for child in frame.children(ci, &s) {
             stats.spheres_tested += 1;
             if band_meets(&edge0, &edge1, child.center, child.bound()) {
-                queue.push(Pending::new(cloud, child));
+                if frame.is_leaf(ci, &child) {
+                    leaves[n] = (entry_bound(&child), child);
+                    n += 1;
+                } else {
+                    enqueue(queue, pending, cloud, child);
+                }
             }
+        }
+        let leaves = &mut leaves[..n];
+        leaves.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.index.cmp(&b.1.index)));
+        for &(key, leaf) in leaves.iter() {
+            let Some((cols, rows)) = band_rect(leaf.center, leaf.bound()) else {
+                continue;
+            };
+            if opts.occlusion && !covers_open_pixel(&mut px, cols, rows, key) {
+                stats.subtrees_culled += 1;
+                continue;
+            }
+            render_leaf(
+                frame, &mut px, slices, first, cols, rows, ci, &leaf, sun, &mut stats,
+            );
         }
     }
 
