@@ -26,10 +26,10 @@
 //!    (a priority queue on the entry bound), so that the front saturates
 //!    pixels before what lies behind is reached; depth first, nearest child
 //!    first, computed 1.5× the hits (table1 level 8: 0.71 M against
-//!    0.46 M) and took 1.25× as long. Leaves are not queued: a node's leaf
-//!    children are rendered when it is taken, nearest first (a few more
-//!    hits, much less queue work: level 10 −22% instructions, level 8
-//!    −7%). The final image is that of the full sort.
+//!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
+//!    node's leaf children under 4 px are rendered when it is taken,
+//!    nearest first (a few more hits, much less queue work: level 10 −22%
+//!    instructions, level 8 −7%). The final image is that of the full sort.
 //! 4. Each pixel's list is composited front to back at the end of the band.
 
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
@@ -389,6 +389,10 @@ fn render_band(
         (lo <= hi).then(|| (((lo - first) as usize, (hi - first) as usize), rows))
     };
 
+    // Leaves of more than this angular radius (4 px) are queued like
+    // nodes: their order matters more than the queue's cost (instructions,
+    // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
+    let queued_leaf_angle = 4.0 * proj.pixel_angle();
     while let Some(Reverse((_, slot))) = queue.pop() {
         let (cloud, s) = pending[slot as usize];
         let ci = cloud as usize;
@@ -408,14 +412,16 @@ fn render_band(
             );
             continue;
         }
-        // Leaf children are rendered at once, nearest first; the others
-        // wait in the queue.
+        // Small leaf children are rendered at once, nearest first; the
+        // others wait in the queue.
         let mut leaves = [(0.0f64, s); 5];
         let mut n = 0;
         for child in frame.children(ci, &s) {
             stats.spheres_tested += 1;
             if band_meets(&edge0, &edge1, child.center, child.bound()) {
-                if frame.is_leaf(ci, &child) {
+                if frame.is_leaf(ci, &child)
+                    && child.radius < queued_leaf_angle * child.center.length()
+                {
                     leaves[n] = (entry_bound(&child), child);
                     n += 1;
                 } else {
