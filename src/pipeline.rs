@@ -235,6 +235,20 @@ struct RenderedFrame {
     render_ms: f64,
     lateness_ms: Option<f64>,
     stats: RenderStats,
+    /// Where the buffer goes once the last sink is done with the frame.
+    recycle: Sender<FrameBuffer>,
+}
+
+/// The last sink to drop a frame hands its buffer back to the render
+/// workers: a frame's 20 bytes per pixel are reused instead of fresh pages
+/// (about 2 ms of page faults per 800×600 frame). The pool holds at most
+/// the frames that were in flight at once; after the run it is dropped.
+impl Drop for RenderedFrame {
+    fn drop(&mut self) {
+        let fb = std::mem::replace(&mut self.fb, FrameBuffer::new(0, 0));
+        // The workers may be gone already (end of run): then it is freed.
+        let _ = self.recycle.send(fb);
+    }
 }
 
 /// The render stage's output.
@@ -509,10 +523,13 @@ pub fn run(
             }
         });
 
-        // Render workers (rayon inside the renderer).
+        // Render workers (rayon inside the renderer), rendering into
+        // buffers handed back by the sinks when there are any.
+        let (spare_tx, spare_rx) = unbounded::<FrameBuffer>();
         for w in 0..opts.render_workers.max(1) {
             let job_rx = job_rx.clone();
             let ren_tx = ren_tx.clone();
+            let (spare_tx, spare_rx) = (spare_tx.clone(), spare_rx.clone());
             let renderer = &renderer;
             let scene = &scene;
             spawn_named(s, &format!("render-{w}"), move || {
@@ -528,8 +545,11 @@ pub fn run(
                         }
                     } else {
                         let setup = scene.frame(job.pose, job.time);
+                        let mut fb = spare_rx
+                            .try_recv()
+                            .unwrap_or_else(|_| FrameBuffer::new(0, 0));
                         let t0 = Instant::now();
-                        let (fb, stats) = renderer.render(&setup);
+                        let stats = renderer.render_into(&setup, &mut fb);
                         let done = Instant::now();
                         let lateness_ms = job
                             .slot
@@ -540,6 +560,7 @@ pub fn run(
                             render_ms: ms(done - t0),
                             lateness_ms,
                             stats,
+                            recycle: spare_tx.clone(),
                         }))
                     };
                     if ren_tx.send(msg).is_err() {
