@@ -62,12 +62,13 @@ pub struct BenchArgs {
 }
 
 /// The LOD fraction of the realtime preset: a sphere is drawn as it is,
-/// with its descendants' density, once its angular radius is under this
-/// many pixels. Chosen by measurement on table1 at level 10 (mean |ΔA|
-/// 0.0005 / 0.0018 / 0.0031 / 0.0038 and p99 0 / 0 / 0.009 / 0.045 at
-/// 2 / 4 / 6 / 8 px, sphere tests 3.3M / 0.84M / 0.41M / 0.30M of 6.6M):
-/// 6 keeps the error well inside issue 4's bounds (0.01, 0.05).
-pub const DEFAULT_LOD_FRACTION: f64 = 6.0;
+/// with its descendants' density (and extent, `scene::LOD_EXTENT_PER_LEVEL`),
+/// once its angular radius is under this many pixels. Chosen by measurement
+/// on table1 at level 10: mean |ΔA| 0.0005 / 0.0015 / 0.0025 / 0.0027 /
+/// 0.0040 and p99 0 / 0 / 0.0015 / 0.0125 / 0.11 at 2 / 4 / 6 / 8 / 10 px:
+/// 8 keeps the error well inside issue 4's bounds (0.01, 0.05) with the
+/// least work (10 px crosses the p99 bound).
+pub const DEFAULT_LOD_FRACTION: f64 = 8.0;
 
 /// One measurement: the JSON record of `--json`.
 #[derive(Clone, Debug, Serialize)]

@@ -81,6 +81,8 @@ fn trace_pixel(
             continue;
         }
         if frame.is_leaf(ci, &s) {
+            let s = frame.leaf_sphere(ci, &s);
+            let c = s.center;
             let r2 = s.radius * s.radius;
             let q = c.length_squared() - r2;
             if let Some((entry, exit)) = chord(p, h2, q, r2) {

@@ -495,6 +495,7 @@ fn render_leaf(
     stats: &mut RenderStats,
 ) {
     let proj = &frame.scene.projection;
+    let s = &frame.leaf_sphere(ci, s);
     let c = s.center;
     let r = s.radius;
     let r2 = r * r;

@@ -204,6 +204,36 @@ impl FrameSetup<'_> {
     }
 }
 
+/// Radius of a level-of-detail stand-in per level it stands for: a sphere
+/// of level k drawn in place of its level-K descendants has radius
+/// `r · LOD_EXTENT_PER_LEVEL^(K−k)`. Not in SPEC section 3, which keeps `r`:
+/// the descendants' union reaches less far than their ancestor (each child
+/// ends at `((1 − s)ρ + s)·r`, 0.94 r for the mean ρ, and less between the
+/// five directions), so a full-size stand-in grew the silhouette by a rim
+/// that was the whole of the LOD error. Measured on table1 at level 10
+/// (`lod_pixel_fraction` 6 / 12): p99 |ΔA| 0.019 / 0.25 at 1.0, 0.0015 /
+/// 0.16 at 0.95, 0.003 / 0.17 at 0.93, 0.023 / 0.25 at 0.9; the mean error
+/// falls too (0.0033 → 0.0025 at 6).
+pub const LOD_EXTENT_PER_LEVEL: f64 = 0.95;
+
+impl FrameSetup<'_> {
+    /// The sphere a leaf is rendered as (both renderers): itself at level
+    /// K; a level-of-detail stand-in shrunk to the extent of its
+    /// descendants ([`LOD_EXTENT_PER_LEVEL`]). Its bound stays the
+    /// original radius, so culling is unchanged.
+    #[inline]
+    pub fn leaf_sphere(&self, cloud: usize, s: &Sphere) -> Sphere {
+        let k = self.clouds[cloud].generator.spec.levels;
+        if s.level >= k {
+            return *s;
+        }
+        Sphere {
+            radius: s.radius * LOD_EXTENT_PER_LEVEL.powi((k - s.level) as i32),
+            ..*s
+        }
+    }
+}
+
 /// Per-frame work counters (for the bench and the timing report).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RenderStats {
