@@ -315,3 +315,21 @@ fn band_schedule_never_changes_the_image() {
     let (after_other, _) = r.render(&frame);
     assert!(first == again && again == after_other);
 }
+
+/// Level of detail is one rule for both renderers (where to stop, the
+/// stand-in's density and extent): with it on they still agree to SPEC
+/// section 5's tolerance, and it does cut the work.
+#[test]
+fn level_of_detail_agrees() {
+    let mut s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(7)], 0.2);
+    let exact_work = render_stats(&s);
+    s.options.lod_pixel_fraction = Some(3.0);
+    let covered = assert_agree(&s, table1_pose(), 2, "LOD 3 px");
+    assert!(covered > 0.05, "the cloud is there");
+    assert!(render_stats(&s) < exact_work, "LOD did not cut the work");
+}
+
+fn render_stats(s: &Scene) -> u64 {
+    let r = Renderer::new(Algorithm::Fast, 2).unwrap();
+    r.render(&s.frame(table1_pose(), 0.0)).1.spheres_tested
+}
