@@ -11,10 +11,12 @@
 //!    rendered sphere, so generating a node is shared by the band's columns.
 //! 2. For every rendered sphere and column of its range: the circle in the
 //!    slice (centre `a, b`, radius `ρ = sqrt(r² − d²)`), its rows (SPEC step
-//!    4, [`Projection::rows_for_circle`], or the sphere's bounding rows when it
-//!    is only a few rows tall) and, per row, the chord by the stable seed
-//!    eq. 5 (step 5) with the direction tables of seed step 6. The hit goes
-//!    into the pixel's list, kept sorted by (entry, order) (step 7).
+//!    4, [`Projection::rows_for_circle`] for spheres over 64 rows, else the
+//!    sphere's bounding rows), taken in runs of [`ROW_LANES`] rows whose
+//!    discriminant and occlusion tests are SIMD compares ([`lanes`]); per
+//!    candidate row the chord by the stable seed eq. 5 (step 5) with the
+//!    direction tables of seed step 6. The hit goes into the pixel's list
+//!    (step 7, see 3).
 //! 3. Occlusion, exact: each pixel knows the *saturation depth* of the hits
 //!    it holds, the entry of the hit at which its sorted list first brings
 //!    `Π T'` to `min_transmittance` (SPEC section 4 step 7). A hit entering
@@ -30,7 +32,11 @@
 //!    node's leaf children under 4 px are rendered when it is taken,
 //!    nearest first (a few more hits, much less queue work: level 10 −22%
 //!    instructions, level 8 −7%). The final image is that of the full sort.
-//! 4. Each pixel's list is composited front to back at the end of the band.
+//! 4. Each pixel's list is composited front to back at the end of the band,
+//!    straight into the band's columns of the frame buffer.
+//!
+//! Bands are taken costliest first (by the last frame's band times,
+//! [`BandSchedule`]), one task per thread pulling the next.
 
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
 use crate::composite::{chord, hit_order, make_hit, sort_hits, FrameBuffer, Hit, PixelAccumulator};
