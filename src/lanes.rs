@@ -3,9 +3,11 @@
 //! run). SSE2 on x86-64 (part of its baseline, so always available; two
 //! rows per instruction and no branch per row), plain Rust elsewhere. The
 //! only `unsafe` is calling the SSE2 functions, sound because the build
-//! enables SSE2 for the whole program. Both
-//! forms do the same IEEE operations in the same order, so they give the
-//! same masks (tested).
+//! enables SSE2 for the whole program. Both forms do the same IEEE
+//! operations in the same order, so they give the same masks (tested), and
+//! the image does not depend on which one ran. (An AVX-512 form, one
+//! register per run, chosen at run time, measured no faster on this
+//! machine and was dropped.)
 
 use crate::camera::ROW_LANES;
 
