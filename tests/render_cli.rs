@@ -799,9 +799,17 @@ fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
     );
     assert!(out.join("timing.json").exists());
 
-    // Two signals: the second exits at once with 130.
+    // Two signals: the second exits at once with 130. Frames big enough
+    // (tens of ms each) that the orderly stop after the first signal,
+    // which finishes the frame in flight, cannot end within the 5 ms
+    // before the second (with 200x150 frames it sometimes did: exit 1).
     let d = tempfile::tempdir().unwrap();
     let cfg = slow_config(d.path(), "");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("width: 200, height: 150", "width: 640, height: 480")
+        .replace("levels: 7", "levels: 8");
+    std::fs::write(&cfg, text).unwrap();
     let out = d.path().join("out");
     let mut child = Command::new(BIN)
         .arg("render")
