@@ -303,7 +303,7 @@ impl BandSchedule {
     fn order(&self, bands: usize) -> Vec<usize> {
         let mut order: Vec<usize> = (0..bands).collect();
         if self.cost_ns.len() == bands {
-            order.sort_by_key(|&b| std::cmp::Reverse(self.cost_ns[b]));
+            order.sort_by_key(|&b| Reverse(self.cost_ns[b]));
         }
         order
     }
@@ -399,19 +399,25 @@ fn render_band(
     // nodes: their order matters more than the queue's cost (instructions,
     // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
     let queued_leaf_angle = 4.0 * proj.pixel_angle();
-    while let Some(Reverse((_, slot))) = queue.pop() {
+    // The band rectangle of a subtree of entry bound `key` with an open
+    // pixel in it; `None` when it is off the band or every pixel it can
+    // reach is saturated in front of it (culled).
+    let open_rect = |px: &mut BandPixels, stats: &mut RenderStats, s: &Sphere, key: f64| {
+        let (cols, rows) = band_rect(s.center, s.bound())?;
+        if opts.occlusion && !covers_open_pixel(px, cols, rows, key) {
+            stats.subtrees_culled += 1;
+            return None;
+        }
+        Some((cols, rows))
+    };
+    while let Some(Reverse((key_bits, slot))) = queue.pop() {
         let (cloud, s) = pending[slot as usize];
         let ci = cloud as usize;
-        let c = s.center;
-        let key = entry_bound(&s);
-        let Some((cols, rows)) = band_rect(c, s.bound()) else {
+        // The queue's key is the entry bound itself (see `enqueue`).
+        let key = f64::from_bits(key_bits);
+        let Some((cols, rows)) = open_rect(&mut px, &mut stats, &s, key) else {
             continue;
         };
-        if opts.occlusion && !covers_open_pixel(&mut px, cols, rows, key) {
-            // Every pixel the subtree can reach is saturated in front of it.
-            stats.subtrees_culled += 1;
-            continue;
-        }
         if frame.is_leaf(ci, &s) {
             render_leaf(
                 frame, &mut px, slices, first, cols, rows, ci, &s, sun, &mut stats,
@@ -438,13 +444,9 @@ fn render_band(
         let leaves = &mut leaves[..n];
         leaves.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.index.cmp(&b.1.index)));
         for &(key, leaf) in leaves.iter() {
-            let Some((cols, rows)) = band_rect(leaf.center, leaf.bound()) else {
+            let Some((cols, rows)) = open_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
             };
-            if opts.occlusion && !covers_open_pixel(&mut px, cols, rows, key) {
-                stats.subtrees_culled += 1;
-                continue;
-            }
             render_leaf(
                 frame, &mut px, slices, first, cols, rows, ci, &leaf, sun, &mut stats,
             );
@@ -600,10 +602,10 @@ impl LeafLanes {
     /// Which of [`ROW_LANES`] consecutive rows, of which the first `n` are
     /// wanted, can hold a hit (seed step 5's discriminant, and occlusion):
     /// the ray `(cos γ, sin γ)` passes closer than `r` to the centre, and
-    /// the pixel's saturation depth is not in front of the sphere. Straight
-    /// compares over the lanes (the compiler makes them SIMD) and one bit
-    /// per lane, so that the per-row branches of the chord are taken only
-    /// by rows that meet the sphere.
+    /// the pixel's saturation depth is not in front of the sphere. SIMD
+    /// compares over the lanes ([`lanes`]) and one bit per lane, so that
+    /// the per-row branches of the chord are taken only by rows that meet
+    /// the sphere.
     #[inline(always)]
     fn candidates(
         &self,
