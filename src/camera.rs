@@ -421,10 +421,10 @@ impl Projection {
         // the ~1e-11 px error of these few operations). Not the other
         // paths' one-pixel widening: at level 8 a 7-row sphere would take
         // 9 rows, two runs of ROW_LANES instead of one.
-        let i0 = ceil_minus_one(col_lo - RECT_MARGIN + 1.0).max(0);
-        let i1 = floor_plus_one(col_hi + RECT_MARGIN - 1.0).min(self.width as i64 - 1);
-        let j0 = ceil_minus_one(row_lo - RECT_MARGIN + 1.0).max(0);
-        let j1 = floor_plus_one(row_hi + RECT_MARGIN - 1.0).min(self.height as i64 - 1);
+        let i0 = ceil_int(col_lo - RECT_MARGIN).max(0);
+        let i1 = floor_int(col_hi + RECT_MARGIN).min(self.width as i64 - 1);
+        let j0 = ceil_int(row_lo - RECT_MARGIN).max(0);
+        let j1 = floor_int(row_hi + RECT_MARGIN).min(self.height as i64 - 1);
         if i0 <= i1 && j0 <= j1 {
             Some(((i0 as u32, i1 as u32), (j0 as u32, j1 as u32)))
         } else {
@@ -541,21 +541,21 @@ fn floor_fast(x: f64) -> f64 {
     }
 }
 
-/// `ceil(x) − 1` as an integer, for finite `x` (saturating far outside the
-/// i64 range, where only the clipping to the image matters): what
-/// `ceil_fast(x) − 1` gives, without the float round trip.
+/// `ceil(x)` as an integer, for finite `x` (saturating far outside the
+/// i64 range, where only the clipping to the image matters), without the
+/// float round trip of [`ceil_fast`].
 #[inline]
-fn ceil_minus_one(x: f64) -> i64 {
+fn ceil_int(x: f64) -> i64 {
     let t = x as i64;
     // Truncation rounds towards zero: one more when it fell below x.
-    t.saturating_sub(1) + ((t as f64) < x) as i64
+    t.saturating_add(((t as f64) < x) as i64)
 }
 
-/// `floor(x) + 1` as an integer, for finite `x`, as [`ceil_minus_one`].
+/// `floor(x)` as an integer, for finite `x`, as [`ceil_int`].
 #[inline]
-fn floor_plus_one(x: f64) -> i64 {
+fn floor_int(x: f64) -> i64 {
     let t = x as i64;
-    t.saturating_add(1) - ((t as f64) > x) as i64
+    t.saturating_sub(((t as f64) > x) as i64)
 }
 
 /// `x.ceil()`, as [`floor_fast`].
@@ -601,10 +601,10 @@ mod tests {
         for x in [
             -1e14, -3.5, -3.0, -0.5, -0.0, 0.0, 0.5, 2.0, 2.25, 799.0, 1e14,
         ] {
-            assert_eq!(super::ceil_minus_one(x) as f64, x.ceil() - 1.0, "{x}");
-            assert_eq!(super::floor_plus_one(x) as f64, x.floor() + 1.0, "{x}");
+            assert_eq!(super::ceil_int(x) as f64, x.ceil(), "{x}");
+            assert_eq!(super::floor_int(x) as f64, x.floor(), "{x}");
         }
-        for f in [super::ceil_minus_one, super::floor_plus_one] {
+        for f in [super::ceil_int, super::floor_int] {
             assert!(f(1e300) > 1 << 60 && f(-1e300) < -(1 << 60));
         }
     }
