@@ -188,6 +188,22 @@ impl FrameSetup<'_> {
             .children_with(s, self.time, |v| pose.rotate_to_camera(v))
     }
 
+    /// The sphere a leaf is rendered as (both renderers): itself at level
+    /// K; a level-of-detail stand-in shrunk to the extent of its
+    /// descendants ([`LOD_EXTENT_PER_LEVEL`]). Callers cull with the
+    /// sphere itself (its full bound), so culling is unchanged.
+    #[inline]
+    pub fn leaf_sphere(&self, cloud: usize, s: &Sphere) -> Sphere {
+        let k = self.clouds[cloud].generator.spec.levels;
+        if s.level >= k {
+            return *s;
+        }
+        Sphere {
+            radius: s.radius * LOD_EXTENT_PER_LEVEL.powi((k - s.level) as i32),
+            ..*s
+        }
+    }
+
     /// Whether a camera-space sphere is rendered as it is rather than through
     /// its children: it is at the cloud's level K, or level of detail stops
     /// there because its angular radius (`r/|c|`, exact to within 1% below
@@ -215,24 +231,6 @@ impl FrameSetup<'_> {
 /// 0.16 at 0.95, 0.003 / 0.17 at 0.93, 0.023 / 0.25 at 0.9; the mean error
 /// falls too (0.0033 → 0.0025 at 6).
 pub const LOD_EXTENT_PER_LEVEL: f64 = 0.95;
-
-impl FrameSetup<'_> {
-    /// The sphere a leaf is rendered as (both renderers): itself at level
-    /// K; a level-of-detail stand-in shrunk to the extent of its
-    /// descendants ([`LOD_EXTENT_PER_LEVEL`]). Its bound stays the
-    /// original radius, so culling is unchanged.
-    #[inline]
-    pub fn leaf_sphere(&self, cloud: usize, s: &Sphere) -> Sphere {
-        let k = self.clouds[cloud].generator.spec.levels;
-        if s.level >= k {
-            return *s;
-        }
-        Sphere {
-            radius: s.radius * LOD_EXTENT_PER_LEVEL.powi((k - s.level) as i32),
-            ..*s
-        }
-    }
-}
 
 /// Per-frame work counters (for the bench and the timing report).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
