@@ -157,6 +157,20 @@ pub struct Projection {
     lane_sin: Vec<f64>,
     tan_half_x: f64,
     tan_half_y: f64,
+    rect: RectConstants,
+}
+
+/// The constants of [`Projection::screen_rect`]'s pinhole formula: pixel
+/// coordinate `x0 + kx·u` of the slope `u`, `y0 − ky·v` of `v`, and the
+/// image size as floats.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct RectConstants {
+    kx: f64,
+    ky: f64,
+    x0: f64,
+    y0: f64,
+    w: f64,
+    h: f64,
 }
 
 impl Projection {
@@ -229,6 +243,14 @@ impl Projection {
             lane_sin,
             tan_half_x,
             tan_half_y,
+            rect: RectConstants {
+                kx: 0.5 * w / tan_half_x,
+                ky: 0.5 * h / tan_half_y,
+                x0: 0.5 * w - 0.5,
+                y0: 0.5 * h - 0.5,
+                w,
+                h,
+            },
         }
     }
 
@@ -407,24 +429,27 @@ impl Projection {
             return Some((self.columns_for_sphere(c, r)?, self.rows_for_sphere(c, r)?));
         }
         let inv = 1.0 / zz;
-        let (w, h) = (self.width as f64, self.height as f64);
         let su = r * au.sqrt();
         let sv = r * av.sqrt();
-        let (kx, ky) = (0.5 * w / self.tan_half_x, 0.5 * h / self.tan_half_y);
+        let k = &self.rect;
         // Column 0.5w(u/tanX + 1) − 0.5, row 0.5h(1 − v/tanY) − 0.5.
-        let col_lo = ((c.x * c.z - su) * inv) * kx + (0.5 * w - 0.5);
-        let col_hi = ((c.x * c.z + su) * inv) * kx + (0.5 * w - 0.5);
-        let row_lo = (0.5 * h - 0.5) - ((c.y * c.z + sv) * inv) * ky;
-        let row_hi = (0.5 * h - 0.5) - ((c.y * c.z - sv) * inv) * ky;
+        let col_lo = ((c.x * c.z - su) * inv) * k.kx + k.x0;
+        let col_hi = ((c.x * c.z + su) * inv) * k.kx + k.x0;
+        let row_lo = k.y0 - ((c.y * c.z + sv) * inv) * k.ky;
+        let row_hi = k.y0 - ((c.y * c.z - sv) * inv) * k.ky;
         // The pixel centres inside [lo, hi], clipped: the tangent planes are
         // exact, so only rounding needs a margin (RECT_MARGIN, far above
         // the ~1e-11 px error of these few operations). Not the other
         // paths' one-pixel widening: at level 8 a 7-row sphere would take
-        // 9 rows, two runs of ROW_LANES instead of one.
-        let i0 = ceil_int(col_lo - RECT_MARGIN).max(0);
-        let i1 = floor_int(col_hi + RECT_MARGIN).min(self.width as i64 - 1);
-        let j0 = ceil_int(row_lo - RECT_MARGIN).max(0);
-        let j1 = floor_int(row_hi + RECT_MARGIN).min(self.height as i64 - 1);
+        // 9 rows, two runs of ROW_LANES instead of one. The bounds are
+        // clamped to [−1, size] first, so that the integer conversions
+        // below cannot overflow.
+        let i0 = ceil_small((col_lo - RECT_MARGIN).max(-1.0).min(k.w));
+        let i1 = floor_small((col_hi + RECT_MARGIN).max(-1.0).min(k.w));
+        let j0 = ceil_small((row_lo - RECT_MARGIN).max(-1.0).min(k.h));
+        let j1 = floor_small((row_hi + RECT_MARGIN).max(-1.0).min(k.h));
+        let (i0, i1) = (i0.max(0), i1.min(self.width as i32 - 1));
+        let (j0, j1) = (j0.max(0), j1.min(self.height as i32 - 1));
         if i0 <= i1 && j0 <= j1 {
             Some(((i0 as u32, i1 as u32), (j0 as u32, j1 as u32)))
         } else {
@@ -541,21 +566,19 @@ fn floor_fast(x: f64) -> f64 {
     }
 }
 
-/// `ceil(x)` as an integer, for finite `x` (saturating far outside the
-/// i64 range, where only the clipping to the image matters), without the
-/// float round trip of [`ceil_fast`].
+/// `ceil(x)` for `x` in [−1, 2³¹): truncation towards zero, plus one
+/// where that fell below `x`.
 #[inline]
-fn ceil_int(x: f64) -> i64 {
-    let t = x as i64;
-    // Truncation rounds towards zero: one more when it fell below x.
-    t.saturating_add(((t as f64) < x) as i64)
+fn ceil_small(x: f64) -> i32 {
+    let t = x as i32;
+    t + ((t as f64) < x) as i32
 }
 
-/// `floor(x)` as an integer, for finite `x`, as [`ceil_int`].
+/// `floor(x)` for `x` in [−1, 2³¹), as [`ceil_small`].
 #[inline]
-fn floor_int(x: f64) -> i64 {
-    let t = x as i64;
-    t.saturating_sub(((t as f64) > x) as i64)
+fn floor_small(x: f64) -> i32 {
+    let t = x as i32;
+    t - ((t as f64) > x) as i32
 }
 
 /// `x.ceil()`, as [`floor_fast`].
@@ -597,15 +620,12 @@ mod tests {
             assert_eq!(super::ceil_fast(x), x.ceil(), "{x}");
         }
         assert!(super::floor_fast(f64::NAN).is_nan());
-        // Integer forms: exact in range, saturating (no overflow) far outside.
+        // Integer forms, over their whole domain [−1, 2³¹).
         for x in [
-            -1e14, -3.5, -3.0, -0.5, -0.0, 0.0, 0.5, 2.0, 2.25, 799.0, 1e14,
+            -1.0, -0.75, -0.0, 0.0, 0.5, 2.0, 2.25, 799.0, 799.5, 1e9, 2147483646.5,
         ] {
-            assert_eq!(super::ceil_int(x) as f64, x.ceil(), "{x}");
-            assert_eq!(super::floor_int(x) as f64, x.floor(), "{x}");
-        }
-        for f in [super::ceil_int, super::floor_int] {
-            assert!(f(1e300) > 1 << 60 && f(-1e300) < -(1 << 60));
+            assert_eq!(super::ceil_small(x) as f64, x.ceil(), "{x}");
+            assert_eq!(super::floor_small(x) as f64, x.floor(), "{x}");
         }
     }
 

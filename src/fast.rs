@@ -136,7 +136,7 @@ impl BandPixels<'_> {
     /// `min_t` the list is sorted, cut after the hit at which the sorted
     /// prefix product first reaches `min_t` (exactly the product compositing
     /// will form, in the same order), and from then on kept sorted.
-    #[inline]
+    #[inline(always)]
     fn insert(&mut self, cl: usize, j: usize, hit: Hit) {
         let px = cl * self.stride + j;
         let list = &mut self.hits[px];
@@ -442,7 +442,19 @@ fn render_band(
             }
         }
         let leaves = &mut leaves[..n];
-        leaves.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.index.cmp(&b.1.index)));
+        sort_leaves(leaves);
+        // Under a parent one run of rows tall, the leaves are rendered
+        // together over the parent's rectangle, column by column: its
+        // columns are slice-tested per leaf anyway, one run per column
+        // costs what a leaf's own would, and the leaf's rectangle and cull
+        // scan (as dear as rendering it) are skipped; the run test still
+        // skips saturated pixels. Taller parents: each leaf on its own.
+        if rows.1 - rows.0 < ROW_LANES as u32 {
+            render_leaf_group(
+                frame, &mut px, slices, first, cols, rows, ci, leaves, sun, &mut stats,
+            );
+            continue;
+        }
         for &(key, leaf) in leaves.iter() {
             let Some((cols, rows)) = open_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
@@ -484,6 +496,24 @@ fn render_band(
     }
     stats.composite_ns = descended.elapsed().as_nanos() as u64;
     stats
+}
+
+/// Sorts a node's leaf children nearest first (entry bound, then index):
+/// an insertion sort, as there are at most five.
+#[inline]
+fn sort_leaves(leaves: &mut [(f64, Sphere)]) {
+    for n in 1..leaves.len() {
+        let item = leaves[n];
+        let mut at = n;
+        while at > 0 && {
+            let prev = &leaves[at - 1];
+            (item.0 < prev.0) | ((item.0 == prev.0) & (item.1.index < prev.1.index))
+        } {
+            leaves[at] = leaves[at - 1];
+            at -= 1;
+        }
+        leaves[at] = item;
+    }
 }
 
 /// Seed steps 4–6 for one rendered sphere over the band columns `cl0..=cl1`
@@ -576,7 +606,74 @@ fn render_leaf(
     }
 }
 
+/// Leaf children of one node whose band rectangle (`cl0..=cl1`, `rows`)
+/// is at most one run of [`ROW_LANES`] rows tall, nearest first: seed
+/// steps 4–6 column by column for all of them, each column's run of ray
+/// directions loaded once.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn render_leaf_group(
+    frame: &FrameSetup,
+    px: &mut BandPixels,
+    slices: &[ColumnSlice],
+    first: u32,
+    (cl0, cl1): (usize, usize),
+    rows: (u32, u32),
+    ci: usize,
+    leaves: &[(f64, Sphere)],
+    sun: glam::DVec3,
+    stats: &mut RenderStats,
+) {
+    let proj = &frame.scene.projection;
+    let mut group = [(LeafLanes::EMPTY, glam::DVec3::ZERO, 0u64); 5];
+    for (slot, (_, leaf)) in group.iter_mut().zip(leaves) {
+        let s = frame.leaf_sphere(ci, leaf);
+        *slot = (
+            LeafLanes::new(frame, ci, &s, sun, px.occlusion),
+            s.center,
+            hit_order(ci, s.index),
+        );
+    }
+    let group = &mut group[..leaves.len()];
+    let j = rows.0 as usize;
+    let wanted = (1u32 << (rows.1 - rows.0 + 1)) - 1;
+    for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
+        let i = first + cl as u32;
+        let (cos_col, sin_col) = proj.column_lanes(i);
+        let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
+        let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
+        let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
+        for (leaf, c, order) in group.iter_mut() {
+            stats.spheres_tested += 1;
+            // Slice test (seed eqs. 1–3).
+            let d = slice.signed_distance(*c);
+            if d.abs() >= leaf.r {
+                continue;
+            }
+            leaf.d2 = d * d;
+            leaf.a = slice.forward_coordinate(*c);
+            leaf.sun_a = sun_a;
+            let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
+                .try_into()
+                .unwrap();
+            let mut bits = wanted & leaf.candidates_open(cos_run, sin_run, sat_run);
+            while bits != 0 {
+                let row = j + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let k = row - j;
+                if let Some(hit) = leaf.hit(cos_run[k], sin_run[k], *order) {
+                    stats.hits_computed += 1;
+                    if hit.entry <= px.saturation_column(cl)[row] {
+                        px.insert(cl, row, hit);
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// One rendered sphere seen from one column's slice: what its rows share.
+#[derive(Clone, Copy)]
 struct LeafLanes {
     /// Centre in slice coordinates (forward `a`, up `b`) and squared
     /// distance `d²` from the slice plane (seed eqs. 1–4).
@@ -599,6 +696,61 @@ struct LeafLanes {
 }
 
 impl LeafLanes {
+    /// A placeholder (never rendered).
+    const EMPTY: LeafLanes = LeafLanes {
+        a: 0.0,
+        b: 0.0,
+        d2: 0.0,
+        q: 0.0,
+        r: 0.0,
+        r2: 0.0,
+        sigma: 0.0,
+        sun_a: 0.0,
+        sun_y: 0.0,
+        c_sun: 0.0,
+        key: 0.0,
+    };
+
+    /// The column-independent part for the rendered sphere `s` of cloud
+    /// `ci` (its slice fields are set per column).
+    #[inline]
+    fn new(frame: &FrameSetup, ci: usize, s: &Sphere, sun: glam::DVec3, occlusion: bool) -> Self {
+        let (c, r) = (s.center, s.radius);
+        LeafLanes {
+            a: 0.0,
+            b: c.y,
+            d2: 0.0,
+            q: c.length_squared() - r * r,
+            r,
+            r2: r * r,
+            sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
+            sun_a: 0.0,
+            sun_y: sun.y,
+            c_sun: c.dot(sun),
+            key: if occlusion {
+                entry_bound(s)
+            } else {
+                f64::NEG_INFINITY
+            },
+        }
+    }
+
+    /// [`Self::candidates`] of a whole run, the occlusion test first (the
+    /// cheaper one, and the one that fails most under a saturated front).
+    #[inline(always)]
+    fn candidates_open(
+        &self,
+        cos_g: &[f64; ROW_LANES],
+        sin_g: &[f64; ROW_LANES],
+        saturation: &[f64; ROW_LANES],
+    ) -> u32 {
+        let open = lanes::open_rows(self.key, saturation);
+        if open == 0 {
+            return 0;
+        }
+        open & lanes::near_rows(self.a, self.b, self.d2, self.r2, cos_g, sin_g)
+    }
+
     /// Which of [`ROW_LANES`] consecutive rows, of which the first `n` are
     /// wanted, can hold a hit (seed step 5's discriminant, and occlusion):
     /// the ray `(cos γ, sin γ)` passes closer than `r` to the centre, and

@@ -75,8 +75,10 @@ fn table1_pose() -> CameraPose {
 }
 
 #[test]
-fn table1_levels_3_to_6() {
-    for level in 3..=6 {
+fn table1_levels_3_to_7() {
+    // Level 7 at this size puts most leaves under parents one run of rows
+    // tall (the fast renderer's grouped leaf path).
+    for level in 3..=7 {
         let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(level)], 0.2);
         let cov = assert_agree(&s, table1_pose(), 2, &format!("table1 level {level}"));
         assert!(cov > 0.1, "level {level}: cloud covers {cov}");
