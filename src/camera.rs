@@ -622,7 +622,17 @@ mod tests {
         assert!(super::floor_fast(f64::NAN).is_nan());
         // Integer forms, over their whole domain [−1, 2³¹).
         for x in [
-            -1.0, -0.75, -0.0, 0.0, 0.5, 2.0, 2.25, 799.0, 799.5, 1e9, 2147483646.5,
+            -1.0,
+            -0.75,
+            -0.0,
+            0.0,
+            0.5,
+            2.0,
+            2.25,
+            799.0,
+            799.5,
+            1e9,
+            2147483646.5,
         ] {
             assert_eq!(super::ceil_small(x) as f64, x.ceil(), "{x}");
             assert_eq!(super::floor_small(x) as f64, x.floor(), "{x}");

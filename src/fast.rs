@@ -149,22 +149,49 @@ impl BandPixels<'_> {
             list.push(hit);
             return;
         }
-        if self.saturation[px] == f64::INFINITY {
-            list.push(hit);
-            self.product[px] *= hit.transmittance;
-            if self.product[px] > self.min_t {
-                return;
+        if self.saturation[px] != f64::INFINITY {
+            // Saturated lists are sorted and end at their saturating hit.
+            // One pass: the hit's place (after every hit before it,
+            // counted without an early exit) and the product of the hits
+            // in front of it, in compositing order (times 1 for the rest:
+            // exact, so the product is the one compositing will form).
+            let mut at = 0;
+            let mut t = 1.0;
+            for h in list.iter() {
+                let before = h.before(&hit);
+                at += before as usize;
+                t *= if before { h.transmittance } else { 1.0 };
             }
-            sort_hits(list);
-        } else {
-            // Saturated lists are sorted: the hit goes after every hit
-            // before it (counted without an early exit: no mispredicted
-            // loop end per insert).
-            let at = list.iter().map(|h| h.before(&hit) as usize).sum();
-            list.insert(at, hit);
+            t *= hit.transmittance;
+            // The new saturating hit: this one, or one of those behind it
+            // (the old last one at the latest, as Π only fell).
+            let mut keep = at;
+            while t > self.min_t && keep < list.len() {
+                t *= list[keep].transmittance;
+                keep += 1;
+            }
+            if t <= self.min_t {
+                list.truncate(keep);
+                list.insert(at, hit);
+                self.saturation[px] = list[keep].entry;
+            } else {
+                // Rounding in the new order left Π just above min_t: the
+                // pixel is open again, and so is its block's bound.
+                list.insert(at, hit);
+                self.product[px] = t;
+                self.saturation[px] = f64::INFINITY;
+                self.block_max[cl * self.blocks + j / ROW_LANES] = f64::INFINITY;
+            }
+            return;
         }
-        // The prefix products in compositing order never rise, so the
-        // number of them above min_t is the index of the saturating hit.
+        list.push(hit);
+        self.product[px] *= hit.transmittance;
+        if self.product[px] > self.min_t {
+            return;
+        }
+        // Saturated now: sort, then cut after the hit at which the sorted
+        // prefix products (non-increasing) first reach min_t.
+        sort_hits(list);
         let mut t = 1.0;
         let mut above = 0;
         for h in list.iter() {
@@ -805,6 +832,17 @@ fn covers_open_pixel(
     key: f64,
 ) -> bool {
     let (j0, j1) = (rows.0 as usize, rows.1 as usize);
+    // A rectangle at most one run tall: that run of each column, in one
+    // compare each (the block bounds would take two blocks a column as
+    // often as not).
+    if j1 - j0 < ROW_LANES {
+        let in_rect = (1u32 << (j1 - j0 + 1)) - 1;
+        return (cl0..=cl1).any(|cl| {
+            let at = cl * px.stride + j0;
+            let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
+            lanes::open_rows(key, run) & in_rect != 0
+        });
+    }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
     for cl in cl0..=cl1 {
         for b in b0..=b1 {

@@ -111,6 +111,41 @@ fn unit(h: u64, shift: u32) -> f64 {
     ((h >> shift) & 0x1F_FFFF) as f64 * (1.0 / (1u64 << 21) as f64)
 }
 
+/// Bits of a spin angle (`unit`'s 21) and of each of its three table
+/// digits.
+const SPIN_BITS: u32 = 21;
+const SPIN_DIGIT_BITS: u32 = 7;
+
+/// `(sin, cos)` of `k · 2π / 2^(7(d+1))` for digit `d` = 0, 1, 2 and
+/// `k < 2^7`: the angles of [`spin_sin_cos`]'s three digits.
+static SPIN_TABLE: std::sync::LazyLock<[[(f64, f64); 1 << SPIN_DIGIT_BITS]; 3]> =
+    std::sync::LazyLock::new(|| {
+        let mut t = [[(0.0, 0.0); 1 << SPIN_DIGIT_BITS]; 3];
+        for (d, digit) in t.iter_mut().enumerate() {
+            let step = std::f64::consts::TAU / (1u64 << (SPIN_DIGIT_BITS * (d as u32 + 1))) as f64;
+            for (k, e) in digit.iter_mut().enumerate() {
+                *e = (k as f64 * step).sin_cos();
+            }
+        }
+        t
+    });
+
+/// `(sin, cos)` of the spin `unit(h, 0) · 2π` of a child set: the 21-bit
+/// angle split into three 7-bit digits, each looked up, then composed by
+/// the angle-sum formulas (within a few ulp of `sin_cos`, tested; libm's
+/// `sin_cos` was a quarter of generating the children).
+#[inline]
+fn spin_sin_cos(h: u64) -> (f64, f64) {
+    let m = h & ((1 << SPIN_BITS) - 1);
+    let mask = (1 << SPIN_DIGIT_BITS) - 1;
+    let t = &*SPIN_TABLE;
+    let (s0, c0) = t[0][(m >> (2 * SPIN_DIGIT_BITS)) as usize];
+    let (s1, c1) = t[1][((m >> SPIN_DIGIT_BITS) & mask) as usize];
+    let (s2, c2) = t[2][(m & mask) as usize];
+    let (s01, c01) = (s0 * c1 + c0 * s1, c0 * c1 - s0 * s1);
+    (s01 * c2 + c01 * s2, c01 * c2 - s01 * s2)
+}
+
 /// Precomputed per-cloud constants for generating children quickly.
 #[derive(Clone, Debug)]
 pub struct CloudGenerator {
@@ -161,8 +196,7 @@ impl CloudGenerator {
     /// offsets, so every level moves at about the same speed in metres.
     pub fn child_offsets(&self, parent: u64, parent_level: u32, r: f64, t: f64) -> [DVec3; 5] {
         let set_hash = hash(self.spec.seed, parent, 0x5E7);
-        let spin = unit(set_hash, 0) * std::f64::consts::TAU;
-        let (ss, sc) = spin.sin_cos();
+        let (ss, sc) = spin_sin_cos(set_hash);
         let base_len = self.offset_scale * r;
         let level_rate = if self.spec.evolution != 0.0 && t != 0.0 {
             self.spec.evolution * t * self.spec.child_scale.powi(-(parent_level as i32))
@@ -305,6 +339,29 @@ mod tests {
             }
             check(&g, &g.root(7.5), &mut count);
             assert_eq!(count, 625);
+        }
+    }
+
+    /// The table spin is the angle `unit(h, 0) · 2π` to within 1e-15.
+    #[test]
+    fn spin_tables_give_the_angle() {
+        for k in 0..100_000u64 {
+            let h = hash(3, k, 11);
+            let (s, c) = spin_sin_cos(h);
+            let (s_ref, c_ref) = (unit(h, 0) * std::f64::consts::TAU).sin_cos();
+            assert!(
+                (s - s_ref).abs() < 1e-15 && (c - c_ref).abs() < 1e-15,
+                "{h:x}"
+            );
+        }
+        // The extremes of the 21 bits.
+        for m in [0u64, 1, (1 << 21) - 1, 1 << 20, 1 << 14, 1 << 7] {
+            let (s, c) = spin_sin_cos(m);
+            let (s_ref, c_ref) = (unit(m, 0) * std::f64::consts::TAU).sin_cos();
+            assert!(
+                (s - s_ref).abs() < 1e-15 && (c - c_ref).abs() < 1e-15,
+                "{m}"
+            );
         }
     }
 
