@@ -59,7 +59,9 @@ pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
     if l2 <= 0.0 {
         return None;
     }
-    Some((l1.max(0.0), l2))
+    // max(l1, 0) as a select: +0 for the eye inside (never −0), the very
+    // operation of the SIMD form in `lanes::hit_pair`.
+    Some((if l1 > 0.0 { l1 } else { 0.0 }, l2))
 }
 
 /// `e^(−x)` for `x ≥ 0` (an optical depth), to within a few ulp, in plain
@@ -76,17 +78,14 @@ pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
 /// correctly rounded values, `2^k` built in the exponent bits.
 #[inline]
 pub fn exp_neg(x: f64) -> f64 {
-    const ROUND: f64 = 6755399441055744.0; // 1.5 · 2⁵²
-    const INV_LN2_64: f64 = 92.332_482_616_893_66; // 64 / ln 2
-    const LN2_64_HI: f64 = 0.010_830_424_693_267_56; // ln 2 / 64, 32 bits
-    const LN2_64_LO: f64 = 2.981_585_826_985_293_3e-12; // the rest
+    let k = EXP_NEG_CONSTANTS;
     let y = -x.clamp(0.0, 708.0);
-    // m = round(y · 64 / ln 2): t and ROUND share a binade of unit ulp, so
+    // m = round(y · 64 / ln 2): t and k.round share a binade of unit ulp, so
     // their bit patterns differ by m.
-    let t = y * INV_LN2_64 + ROUND;
-    let m_f = t - ROUND;
-    let m = t.to_bits() as i64 - ROUND.to_bits() as i64;
-    let r = (y - m_f * LN2_64_HI) - m_f * LN2_64_LO;
+    let t = y * k.inv_ln2_64 + k.round;
+    let m_f = t - k.round;
+    let m = t.to_bits() as i64 - k.round.to_bits() as i64;
+    let r = (y - m_f * k.ln2_64_hi) - m_f * k.ln2_64_lo;
     let r2 = r * r;
     let p = (1.0 + r) + r2 * ((0.5 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0)));
     // 2^k with k = floor(m / 64) ≥ −1022 here.
@@ -94,8 +93,29 @@ pub fn exp_neg(x: f64) -> f64 {
     EXP2_64THS[(m & 63) as usize] * p * scale
 }
 
+/// The constants of [`exp_neg`] (shared with its SIMD form in
+/// [`crate::lanes`]).
+pub(crate) struct ExpNegConstants {
+    /// 1.5 · 2⁵²: adding it rounds to an integer held in the low bits.
+    pub round: f64,
+    /// 64 / ln 2.
+    pub inv_ln2_64: f64,
+    /// ln 2 / 64 to 32 bits (Cody–Waite: its products with m are exact).
+    pub ln2_64_hi: f64,
+    /// The rest of ln 2 / 64.
+    pub ln2_64_lo: f64,
+}
+
+/// See [`ExpNegConstants`].
+pub(crate) const EXP_NEG_CONSTANTS: ExpNegConstants = ExpNegConstants {
+    round: 6755399441055744.0,
+    inv_ln2_64: 92.332_482_616_893_66,
+    ln2_64_hi: 0.010_830_424_693_267_56,
+    ln2_64_lo: 2.981_585_826_985_293_3e-12,
+};
+
 /// `2^(i/64)`, i = 0..64, correctly rounded.
-const EXP2_64THS: [f64; 64] = {
+pub(crate) const EXP2_64THS: [f64; 64] = {
     let bits: [u64; 64] = [
         0x3ff0000000000000,
         0x3ff02c9a3e778061,

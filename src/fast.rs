@@ -39,8 +39,8 @@
 //! [`BandSchedule`]), one task per thread pulling the next.
 
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
-use crate::composite::{chord, hit_order, make_hit, sort_hits, FrameBuffer, Hit, PixelAccumulator};
-use crate::lanes;
+use crate::composite::{hit_order, sort_hits, FrameBuffer, Hit, PixelAccumulator};
+use crate::lanes::{self, SliceSphere};
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
@@ -562,42 +562,22 @@ fn render_leaf(
     let proj = &frame.scene.projection;
     let s = &frame.leaf_sphere(ci, s);
     let c = s.center;
-    let r = s.radius;
-    let r2 = r * r;
-    let mut leaf = LeafLanes {
-        a: 0.0,
-        b: c.y,
-        d2: 0.0,
-        q: c.length_squared() - r2,
-        r,
-        r2,
-        sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
-        sun_a: 0.0,
-        sun_y: sun.y,
-        c_sun: c.dot(sun),
-        key: if px.occlusion {
-            entry_bound(s)
-        } else {
-            f64::NEG_INFINITY
-        },
-    };
-    let order = hit_order(ci, s.index);
+    let mut leaf = LeafLanes::new(frame, ci, s, sun, px.occlusion);
     // A sphere a few rows tall takes its bounding rows in every column (the
     // chord test rejects the corners, a lane each); a taller one gets the
     // exact rows of its circle in each slice (seed step 4).
     let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
     for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
         stats.spheres_tested += 1;
-        // Slice test (seed eqs. 1–3).
-        let d = slice.signed_distance(c);
-        if d.abs() >= r {
+        // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
+        let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
+        if !leaf.set_slice(slice, c, sun_a) {
             continue;
         }
-        leaf.d2 = d * d;
-        leaf.a = slice.forward_coordinate(c);
         let i = first + cl as u32;
         let (j0, j1) = if exact_rows {
-            match proj.rows_for_circle(i, leaf.a, leaf.b, (r2 - leaf.d2).sqrt()) {
+            let g = &leaf.geo;
+            match proj.rows_for_circle(i, g.a, g.b, (g.r2 - g.d2).sqrt()) {
                 Some(rows) => rows,
                 None => continue,
             }
@@ -605,29 +585,16 @@ fn render_leaf(
             rect_rows
         };
         let (cos_col, sin_col) = proj.column_lanes(i);
-        // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
-        leaf.sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
         let (j0, j1) = (j0 as usize, j1 as usize);
         let mut j = j0;
         while j <= j1 {
             let run = j..j + ROW_LANES;
-            let sat_col = px.saturation_column(cl);
-            let mut bits = leaf.candidates(
-                cos_col[run.clone()].try_into().unwrap(),
-                sin_col[run.clone()].try_into().unwrap(),
-                sat_col[run].try_into().unwrap(),
-                (j1 - j + 1).min(ROW_LANES),
-            );
-            while bits != 0 {
-                let row = j + bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                if let Some(hit) = leaf.hit(cos_col[row], sin_col[row], order) {
-                    stats.hits_computed += 1;
-                    if hit.entry <= px.saturation_column(cl)[row] {
-                        px.insert(cl, row, hit);
-                    }
-                }
-            }
+            let cos_run: &[f64; ROW_LANES] = cos_col[run.clone()].try_into().unwrap();
+            let sin_run: &[f64; ROW_LANES] = sin_col[run.clone()].try_into().unwrap();
+            let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[run].try_into().unwrap();
+            let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
+            let bits = wanted & leaf.candidates(cos_run, sin_run, sat_run);
+            leaf.render_rows(px, cl, j, bits, (cos_run, sin_run), stats);
             j += ROW_LANES;
         }
     }
@@ -652,14 +619,10 @@ fn render_leaf_group(
     stats: &mut RenderStats,
 ) {
     let proj = &frame.scene.projection;
-    let mut group = [(LeafLanes::EMPTY, glam::DVec3::ZERO, 0u64); 5];
+    let mut group = [(LeafLanes::default(), glam::DVec3::ZERO); 5];
     for (slot, (_, leaf)) in group.iter_mut().zip(leaves) {
         let s = frame.leaf_sphere(ci, leaf);
-        *slot = (
-            LeafLanes::new(frame, ci, &s, sun, px.occlusion),
-            s.center,
-            hit_order(ci, s.index),
-        );
+        *slot = (LeafLanes::new(frame, ci, &s, sun, px.occlusion), s.center);
     }
     let group = &mut group[..leaves.len()];
     let j = rows.0 as usize;
@@ -670,102 +633,82 @@ fn render_leaf_group(
         let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
         let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
         let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-        for (leaf, c, order) in group.iter_mut() {
+        for (leaf, c) in group.iter_mut() {
             stats.spheres_tested += 1;
-            // Slice test (seed eqs. 1–3).
-            let d = slice.signed_distance(*c);
-            if d.abs() >= leaf.r {
+            if !leaf.set_slice(slice, *c, sun_a) {
                 continue;
             }
-            leaf.d2 = d * d;
-            leaf.a = slice.forward_coordinate(*c);
-            leaf.sun_a = sun_a;
             let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
                 .try_into()
                 .unwrap();
-            let mut bits = wanted & leaf.candidates_open(cos_run, sin_run, sat_run);
-            while bits != 0 {
-                let row = j + bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                let k = row - j;
-                if let Some(hit) = leaf.hit(cos_run[k], sin_run[k], *order) {
-                    stats.hits_computed += 1;
-                    if hit.entry <= px.saturation_column(cl)[row] {
-                        px.insert(cl, row, hit);
-                    }
-                }
-            }
+            let bits = wanted & leaf.candidates(cos_run, sin_run, sat_run);
+            leaf.render_rows(px, cl, j, bits, (cos_run, sin_run), stats);
         }
     }
 }
 
 /// One rendered sphere seen from one column's slice: what its rows share.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Default)]
 struct LeafLanes {
-    /// Centre in slice coordinates (forward `a`, up `b`) and squared
-    /// distance `d²` from the slice plane (seed eqs. 1–4).
-    a: f64,
-    b: f64,
-    d2: f64,
-    /// `|c|² − r²`, `r`, `r²`.
-    q: f64,
-    r: f64,
-    r2: f64,
-    /// Extinction of the sphere's level.
-    sigma: f64,
-    /// The sun in slice coordinates (`w·sun = cosγ sun_a + sinγ sun_y`) and
-    /// `c·sun`.
-    sun_a: f64,
-    sun_y: f64,
-    c_sun: f64,
+    /// The hit arithmetic's inputs (slice fields set per column).
+    geo: SliceSphere,
     /// Entry bound `|c| − r` (minus infinity without occlusion).
     key: f64,
+    /// The hits' tie-break order ([`hit_order`]).
+    order: u64,
 }
 
 impl LeafLanes {
-    /// A placeholder (never rendered).
-    const EMPTY: LeafLanes = LeafLanes {
-        a: 0.0,
-        b: 0.0,
-        d2: 0.0,
-        q: 0.0,
-        r: 0.0,
-        r2: 0.0,
-        sigma: 0.0,
-        sun_a: 0.0,
-        sun_y: 0.0,
-        c_sun: 0.0,
-        key: 0.0,
-    };
-
     /// The column-independent part for the rendered sphere `s` of cloud
-    /// `ci` (its slice fields are set per column).
+    /// `ci` (its slice fields are set per column by [`Self::set_slice`]).
     #[inline]
     fn new(frame: &FrameSetup, ci: usize, s: &Sphere, sun: glam::DVec3, occlusion: bool) -> Self {
         let (c, r) = (s.center, s.radius);
         LeafLanes {
-            a: 0.0,
-            b: c.y,
-            d2: 0.0,
-            q: c.length_squared() - r * r,
-            r,
-            r2: r * r,
-            sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
-            sun_a: 0.0,
-            sun_y: sun.y,
-            c_sun: c.dot(sun),
+            geo: SliceSphere {
+                a: 0.0,
+                b: c.y,
+                d2: 0.0,
+                q: c.length_squared() - r * r,
+                r,
+                r2: r * r,
+                sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
+                sun_a: 0.0,
+                sun_y: sun.y,
+                c_sun: c.dot(sun),
+            },
             key: if occlusion {
                 entry_bound(s)
             } else {
                 f64::NEG_INFINITY
             },
+            order: hit_order(ci, s.index),
         }
     }
 
-    /// [`Self::candidates`] of a whole run, the occlusion test first (the
-    /// cheaper one, and the one that fails most under a saturated front).
+    /// Slice test (seed eqs. 1–3) against the slice of `slice`, whose sun
+    /// term is `sun_a`; when the sphere meets it, its slice coordinates
+    /// are set (seed step 4) and `true` returned.
     #[inline(always)]
-    fn candidates_open(
+    fn set_slice(&mut self, slice: &ColumnSlice, c: glam::DVec3, sun_a: f64) -> bool {
+        let d = slice.signed_distance(c);
+        if d.abs() >= self.geo.r {
+            return false;
+        }
+        self.geo.d2 = d * d;
+        self.geo.a = slice.forward_coordinate(c);
+        self.geo.sun_a = sun_a;
+        true
+    }
+
+    /// Which rows of a run can hold a hit (seed step 5's discriminant, and
+    /// occlusion): the pixel's saturation depth is not in front of the
+    /// sphere, and the ray `(cos γ, sin γ)` passes closer than `r` to the
+    /// centre. SIMD compares over the lanes ([`lanes`]), one bit per row,
+    /// the occlusion test first (the cheaper one, and the one that fails
+    /// most under a saturated front).
+    #[inline(always)]
+    fn candidates(
         &self,
         cos_g: &[f64; ROW_LANES],
         sin_g: &[f64; ROW_LANES],
@@ -775,45 +718,70 @@ impl LeafLanes {
         if open == 0 {
             return 0;
         }
-        open & lanes::near_rows(self.a, self.b, self.d2, self.r2, cos_g, sin_g)
+        let g = &self.geo;
+        open & lanes::near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g)
     }
 
-    /// Which of [`ROW_LANES`] consecutive rows, of which the first `n` are
-    /// wanted, can hold a hit (seed step 5's discriminant, and occlusion):
-    /// the ray `(cos γ, sin γ)` passes closer than `r` to the centre, and
-    /// the pixel's saturation depth is not in front of the sphere. SIMD
-    /// compares over the lanes ([`lanes`]) and one bit per lane, so that
-    /// the per-row branches of the chord are taken only by rows that meet
-    /// the sphere.
+    /// Seed steps 5–7 for the candidate rows `bits` of the run from row
+    /// `j` of band column `cl`, whose ray directions are `cos_g`, `sin_g`:
+    /// two rows at a time through [`lanes::hit_pair`] (a last odd one
+    /// through [`lanes::hit_row`]), each hit that can still matter stored
+    /// in its pixel. Table1, instructions per frame against one row at a
+    /// time: level 6 −9%, level 8 −3%, level 10 even.
     #[inline(always)]
-    fn candidates(
+    fn render_rows(
         &self,
-        cos_g: &[f64; ROW_LANES],
-        sin_g: &[f64; ROW_LANES],
-        saturation: &[f64; ROW_LANES],
-        n: usize,
-    ) -> u32 {
-        let wanted = (1u32 << n) - 1;
-        wanted
-            & lanes::open_rows(self.key, saturation)
-            & lanes::near_rows(self.a, self.b, self.d2, self.r2, cos_g, sin_g)
-    }
-
-    /// Seed steps 5–6 for one candidate row: the chord by the stable eq. 5
-    /// ([`crate::composite::chord`]) and the hit
-    /// ([`crate::composite::make_hit`]'s arithmetic, with the sun cosine
-    /// at the entry point). `None` when the sphere lies behind the eye.
-    #[inline(always)]
-    fn hit(&self, cg: f64, sg: f64, order: u64) -> Option<Hit> {
-        // Nearest-approach distance and in-slice offset of the centre.
-        let p = self.a * cg + self.b * sg;
-        let e = self.a * sg - self.b * cg;
-        let h2 = self.d2 + e * e;
-        let (entry, exit) = chord(p, h2, self.q, self.r2)?;
-        let cos_sun = (entry * (cg * self.sun_a + sg * self.sun_y) - self.c_sun) / self.r;
-        Some(make_hit(
-            entry, exit, h2, self.r, self.sigma, cos_sun, order,
-        ))
+        px: &mut BandPixels,
+        cl: usize,
+        j: usize,
+        mut bits: u32,
+        (cos_g, sin_g): (&[f64; ROW_LANES], &[f64; ROW_LANES]),
+        stats: &mut RenderStats,
+    ) {
+        while bits != 0 {
+            let k0 = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            if bits == 0 {
+                // A lone row: the scalar form (the same bits).
+                if let Some((entry, transmittance, cos_sun)) =
+                    lanes::hit_row(&self.geo, cos_g[k0], sin_g[k0])
+                {
+                    stats.hits_computed += 1;
+                    let row = j + k0;
+                    if entry <= px.saturation_column(cl)[row] {
+                        let order = self.order;
+                        let hit = Hit {
+                            entry,
+                            order,
+                            transmittance,
+                            cos_sun,
+                        };
+                        px.insert(cl, row, hit);
+                    }
+                }
+                return;
+            }
+            let k1 = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let pair = lanes::hit_pair(&self.geo, [cos_g[k0], cos_g[k1]], [sin_g[k0], sin_g[k1]]);
+            for (lane, k) in [k0, k1].into_iter().enumerate() {
+                if pair.valid & (1 << lane) == 0 {
+                    continue;
+                }
+                stats.hits_computed += 1;
+                let row = j + k;
+                let entry = pair.entry[lane];
+                if entry <= px.saturation_column(cl)[row] {
+                    let hit = Hit {
+                        entry,
+                        order: self.order,
+                        transmittance: pair.transmittance[lane],
+                        cos_sun: pair.cos_sun[lane],
+                    };
+                    px.insert(cl, row, hit);
+                }
+            }
+        }
     }
 }
 

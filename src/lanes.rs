@@ -50,6 +50,76 @@ pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> 
     portable::near_rows(a, b, d2, r2, cos_g, sin_g)
 }
 
+/// One rendered sphere seen in one column's slice: what the hit arithmetic
+/// of its rows shares (seed steps 4–6).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SliceSphere {
+    /// Centre's coordinate along the slice's forward line (seed step 4).
+    pub a: f64,
+    /// Centre's coordinate up the slice.
+    pub b: f64,
+    /// Squared distance of the centre from the slice plane (seed eqs. 1–3).
+    pub d2: f64,
+    /// `|c|² − r²`.
+    pub q: f64,
+    /// Radius.
+    pub r: f64,
+    /// Radius squared.
+    pub r2: f64,
+    /// Extinction of the sphere's level.
+    pub sigma: f64,
+    /// The sun in slice coordinates: `w·sun = cosγ sun_a + sinγ sun_y`.
+    pub sun_a: f64,
+    /// See `sun_a`.
+    pub sun_y: f64,
+    /// `c·sun`.
+    pub c_sun: f64,
+}
+
+/// The hit arithmetic of two rows at once: lane k is what
+/// [`hit_row`] gives for the ray `(cos_g[k], sin_g[k])`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HitPair {
+    /// Bit k: lane k meets the sphere in front of the eye.
+    pub valid: u32,
+    /// Entry distance per lane (meaningless where not valid).
+    pub entry: [f64; 2],
+    /// Modified transmittance `T'` per lane.
+    pub transmittance: [f64; 2],
+    /// Sun cosine at the entry point per lane.
+    pub cos_sun: [f64; 2],
+}
+
+/// Seed steps 5–6 for one row of a [`SliceSphere`]: `(entry, T', cos_sun)`
+/// by the stable chord ([`crate::composite::chord`]) and
+/// [`crate::composite::make_hit`]'s arithmetic, the sun cosine at the
+/// entry point; `None` when the ray misses or the sphere is behind the eye.
+/// The reference of [`hit_pair`].
+#[inline(always)]
+pub fn hit_row(s: &SliceSphere, cg: f64, sg: f64) -> Option<(f64, f64, f64)> {
+    // Nearest-approach distance and in-slice offset of the centre.
+    let p = s.a * cg + s.b * sg;
+    let e = s.a * sg - s.b * cg;
+    let h2 = s.d2 + e * e;
+    let (entry, exit) = crate::composite::chord(p, h2, s.q, s.r2)?;
+    let cos_sun = (entry * (cg * s.sun_a + sg * s.sun_y) - s.c_sun) / s.r;
+    let hit = crate::composite::make_hit(entry, exit, h2, s.r, s.sigma, cos_sun, 0);
+    Some((entry, hit.transmittance, cos_sun))
+}
+
+/// [`hit_row`] for two rows in the lanes of one SIMD register each (SSE2;
+/// the same IEEE operations in the same order, so the same bits), or the
+/// plain form twice elsewhere. Halves the square roots, divisions and
+/// `exp` of the leaf loop.
+#[inline]
+pub fn hit_pair(s: &SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> HitPair {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    // SAFETY: as in `open_rows`: SSE2 is enabled for the whole build.
+    return unsafe { sse2_hit::hit_pair(s, cos_g, sin_g) };
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+    portable::hit_pair(s, cos_g, sin_g)
+}
+
 /// The plain-Rust forms (the reference, and the code on other targets).
 #[cfg_attr(all(target_arch = "x86_64", target_feature = "sse2"), allow(dead_code))]
 mod portable {
@@ -69,6 +139,25 @@ mod portable {
         saturation
             .iter()
             .fold(f64::NEG_INFINITY, |m, &s| if s > m { s } else { m })
+    }
+
+    #[inline]
+    pub fn hit_pair(s: &super::SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> super::HitPair {
+        let mut out = super::HitPair {
+            valid: 0,
+            entry: [0.0; 2],
+            transmittance: [0.0; 2],
+            cos_sun: [0.0; 2],
+        };
+        for k in 0..2 {
+            if let Some((entry, t, cos_sun)) = super::hit_row(s, cos_g[k], sin_g[k]) {
+                out.valid |= 1 << k;
+                out.entry[k] = entry;
+                out.transmittance[k] = t;
+                out.cos_sun[k] = cos_sun;
+            }
+        }
+        out
     }
 
     #[inline]
@@ -137,6 +226,109 @@ mod sse2 {
     }
 }
 
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+mod sse2_hit {
+    use super::{HitPair, SliceSphere};
+    use crate::composite::{EXP2_64THS, EXP_NEG_CONSTANTS as K};
+    use std::arch::x86_64::*;
+
+    /// `a` where `mask`, else `b`.
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn select(mask: __m128d, a: __m128d, b: __m128d) -> __m128d {
+        _mm_or_pd(_mm_and_pd(mask, a), _mm_andnot_pd(mask, b))
+    }
+
+    /// [`super::hit_row`] in two lanes; every step is the scalar one's.
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    pub fn hit_pair(s: &SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> HitPair {
+        let set = _mm_set1_pd;
+        let zero = _mm_setzero_pd();
+        let one = set(1.0);
+        let cg = _mm_set_pd(cos_g[1], cos_g[0]);
+        let sg = _mm_set_pd(sin_g[1], sin_g[0]);
+        let (a, b) = (set(s.a), set(s.b));
+        // Nearest approach and offset (as `hit_row`).
+        let p = _mm_add_pd(_mm_mul_pd(a, cg), _mm_mul_pd(b, sg));
+        let e = _mm_sub_pd(_mm_mul_pd(a, sg), _mm_mul_pd(b, cg));
+        let h2 = _mm_add_pd(set(s.d2), _mm_mul_pd(e, e));
+        // The stable chord (`composite::chord`): both roots from the one
+        // without cancellation, chosen by the sign of p.
+        let disc = _mm_sub_pd(set(s.r2), h2);
+        let meets = _mm_cmpgt_pd(disc, zero);
+        let sq = _mm_sqrt_pd(disc);
+        let forward = _mm_cmpgt_pd(p, zero);
+        let far = select(forward, _mm_add_pd(p, sq), _mm_sub_pd(p, sq));
+        let near = _mm_div_pd(set(s.q), far);
+        let l1 = select(forward, near, far);
+        let l2 = select(forward, far, near);
+        let in_front = _mm_cmpgt_pd(l2, zero);
+        let valid = _mm_movemask_pd(_mm_and_pd(meets, in_front)) as u32;
+        let entry = _mm_max_pd(l1, zero);
+        // Sun cosine at the entry point.
+        let w_sun = _mm_add_pd(_mm_mul_pd(cg, set(s.sun_a)), _mm_mul_pd(sg, set(s.sun_y)));
+        let cos_sun = _mm_div_pd(_mm_sub_pd(_mm_mul_pd(entry, w_sun), set(s.c_sun)), set(s.r));
+        // exp(−σ (exit − entry)) as `composite::exp_neg`.
+        let x = _mm_mul_pd(set(s.sigma), _mm_sub_pd(l2, entry));
+        let y = _mm_sub_pd(zero, _mm_min_pd(_mm_max_pd(x, zero), set(708.0)));
+        let t = _mm_add_pd(_mm_mul_pd(y, set(K.inv_ln2_64)), set(K.round));
+        let m_f = _mm_sub_pd(t, set(K.round));
+        let m = _mm_sub_epi64(
+            _mm_castpd_si128(t),
+            _mm_set1_epi64x(K.round.to_bits() as i64),
+        );
+        let r = _mm_sub_pd(
+            _mm_sub_pd(y, _mm_mul_pd(m_f, set(K.ln2_64_hi))),
+            _mm_mul_pd(m_f, set(K.ln2_64_lo)),
+        );
+        let r2 = _mm_mul_pd(r, r);
+        let poly = _mm_add_pd(
+            _mm_add_pd(one, r),
+            _mm_mul_pd(
+                r2,
+                _mm_add_pd(
+                    _mm_add_pd(set(0.5), _mm_mul_pd(r, set(1.0 / 6.0))),
+                    _mm_mul_pd(
+                        r2,
+                        _mm_add_pd(set(1.0 / 24.0), _mm_mul_pd(r, set(1.0 / 120.0))),
+                    ),
+                ),
+            ),
+        );
+        // 2^floor(m/64): m + 2^22 is positive and a multiple of 64 away
+        // from m, so a logical shift gives floor(m/64) + 2^16.
+        let k = _mm_srli_epi64(_mm_add_epi64(m, _mm_set1_epi64x(1 << 22)), 6);
+        let scale = _mm_castsi128_pd(_mm_slli_epi64(
+            _mm_add_epi64(k, _mm_set1_epi64x(1023 - (1 << 16))),
+            52,
+        ));
+        let m0 = _mm_cvtsi128_si64(m);
+        let m1 = _mm_cvtsi128_si64(_mm_unpackhi_epi64(m, m));
+        let table = _mm_set_pd(
+            EXP2_64THS[(m1 & 63) as usize],
+            EXP2_64THS[(m0 & 63) as usize],
+        );
+        let base = _mm_mul_pd(_mm_mul_pd(table, poly), scale);
+        // T' = T·f + 1 − f with f = 1 − h/r (`composite::make_hit`).
+        let f = _mm_sub_pd(one, _mm_div_pd(_mm_sqrt_pd(h2), set(s.r)));
+        let tp = _mm_sub_pd(_mm_add_pd(_mm_mul_pd(base, f), one), f);
+        HitPair {
+            valid,
+            entry: lanes(entry),
+            transmittance: lanes(tp),
+            cos_sun: lanes(cos_sun),
+        }
+    }
+
+    /// The two lanes of a register (no pointers).
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn lanes(v: __m128d) -> [f64; 2] {
+        [_mm_cvtsd_f64(v), _mm_cvtsd_f64(_mm_unpackhi_pd(v, v))]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,6 +345,59 @@ mod tests {
             }
             v
         }
+    }
+
+    /// The SIMD hit pair is the plain form's, bit for bit, lane by lane:
+    /// spheres in front, around the eye (q < 0), behind it, grazed and
+    /// missed, thin and thick.
+    #[test]
+    fn hit_pair_matches_the_plain_form() {
+        let mut next = runs(11);
+        let mut valid_lanes = 0;
+        for t in 0..50_000 {
+            let v = next();
+            let r = 0.5 + (v[0] + 20.0) * 2.0;
+            let d = (v[1] + 20.0) / 40.0 * r * 1.05;
+            let a = match t % 4 {
+                0 => v[2] * 0.02 * r,       // the eye near or inside
+                1 => -(v[2].abs() + r),     // behind the eye
+                _ => (v[2] + 20.0) * 100.0, // in front
+            };
+            let b = v[3] * 2.0 * r / 40.0 + a * 0.001 * v[4];
+            let s = SliceSphere {
+                a,
+                b,
+                d2: d * d,
+                q: a * a + b * b + d * d - r * r,
+                r,
+                r2: r * r,
+                sigma: 0.0391 * (1.0 + v[5].abs()),
+                sun_a: 0.5,
+                sun_y: 0.6,
+                c_sun: a * 0.5 + b * 0.6,
+            };
+            // Two rays near the centre's direction, spread over ±1.5 r.
+            let base = b.atan2(a);
+            let spread = 1.5 * r / (a * a + b * b).sqrt().max(r);
+            let g = [base + v[6] / 20.0 * spread, base + v[7] / 20.0 * spread];
+            let (cos_g, sin_g) = ([g[0].cos(), g[1].cos()], [g[0].sin(), g[1].sin()]);
+            let simd = hit_pair(&s, cos_g, sin_g);
+            let plain = portable::hit_pair(&s, cos_g, sin_g);
+            assert_eq!(simd.valid, plain.valid, "{s:?} {g:?}");
+            for k in 0..2 {
+                if plain.valid & (1 << k) != 0 {
+                    valid_lanes += 1;
+                    assert_eq!(simd.entry[k].to_bits(), plain.entry[k].to_bits());
+                    assert_eq!(
+                        simd.transmittance[k].to_bits(),
+                        plain.transmittance[k].to_bits()
+                    );
+                    assert_eq!(simd.cos_sun[k].to_bits(), plain.cos_sun[k].to_bits());
+                }
+            }
+        }
+        // Most lanes meet their sphere, and some do not.
+        assert!((30_000..95_000).contains(&valid_lanes), "{valid_lanes}");
     }
 
     /// The SIMD forms give exactly the plain forms' masks and maxima,
