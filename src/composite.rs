@@ -289,11 +289,12 @@ impl PixelAccumulator {
 }
 
 /// Sorts hits into compositing order, by (entry, order) (seed step 7): an
-/// insertion sort for short lists, which are often nearly sorted, else the
-/// library sort. The order is total, so every sort gives the same sequence.
+/// insertion sort for lists up to 32 hits, which are often nearly sorted
+/// (at level 10 lists reach 20–30 hits when they saturate; the library
+/// sort there cost 2% of the frame), else the library sort. The order is total, so every sort gives the same sequence.
 #[inline]
 pub fn sort_hits(list: &mut [Hit]) {
-    if list.len() <= 16 {
+    if list.len() <= 32 {
         for n in 1..list.len() {
             let hit = list[n];
             let mut at = n;

@@ -90,6 +90,9 @@ struct BandScratch {
     product: Vec<f64>,
     block_max: Vec<f64>,
     touched: Vec<u64>,
+    /// The column stride `saturation` and `product` are clean for (every
+    /// pixel open, every product 1, the padding closed); 0 when unknown.
+    clean_stride: usize,
 }
 
 thread_local! {
@@ -369,13 +372,20 @@ fn render_band(
     if scratch.hits.len() < n_pixels {
         scratch.hits.resize_with(n_pixels, Vec::new);
     }
-    scratch.saturation.clear();
-    scratch.saturation.resize(n_pixels, f64::INFINITY);
-    for col in scratch.saturation.chunks_exact_mut(stride) {
-        col[h..].fill(f64::NEG_INFINITY);
+    // Saturation depths and products are left clean by the last band's
+    // flush, which resets the pixels it composited (no other pixel
+    // changes): only a new column layout, a wider band, or a band that
+    // never finished (`clean_stride` 0) needs them all reset.
+    if scratch.clean_stride != stride || scratch.saturation.len() < n_pixels {
+        scratch.saturation.clear();
+        scratch.saturation.resize(n_pixels, f64::INFINITY);
+        for col in scratch.saturation.chunks_exact_mut(stride) {
+            col[h..].fill(f64::NEG_INFINITY);
+        }
+        scratch.product.clear();
+        scratch.product.resize(n_pixels, 1.0);
     }
-    scratch.product.clear();
-    scratch.product.resize(n_pixels, 1.0);
+    scratch.clean_stride = 0;
     scratch.touched.clear();
     scratch.touched.resize(columns as usize * words, 0);
     let blocks = h.div_ceil(ROW_LANES);
@@ -385,8 +395,8 @@ fn render_band(
         .resize(columns as usize * blocks, f64::INFINITY);
     let mut px = BandPixels {
         hits: &mut scratch.hits[..n_pixels],
-        saturation: &mut scratch.saturation,
-        product: &mut scratch.product,
+        saturation: &mut scratch.saturation[..n_pixels],
+        product: &mut scratch.product[..n_pixels],
         block_max: &mut scratch.block_max,
         blocks,
         touched: &mut scratch.touched,
@@ -518,9 +528,12 @@ fn render_band(
                 }
             }
             px.hits[k].clear();
+            px.saturation[k] = f64::INFINITY;
+            px.product[k] = 1.0;
             (target.rgba[j][cl], target.depth[j][cl]) = acc.resolve();
         }
     }
+    scratch.clean_stride = stride;
     stats.composite_ns = descended.elapsed().as_nanos() as u64;
     stats
 }

@@ -294,6 +294,23 @@ fn render_into_overwrites_every_pixel() {
     }
 }
 
+/// One renderer alternating image sizes (its threads' scratch changes
+/// layout between frames, and is otherwise left clean by each band for
+/// the next) gives what a new renderer gives each time.
+#[test]
+fn one_renderer_across_image_sizes() {
+    let sizes = [(160, 120), (97, 61), (160, 120), (200, 150), (97, 61)];
+    let r = Renderer::new(Algorithm::Fast, 2).unwrap();
+    let mut fb = FrameBuffer::new(0, 0);
+    for (w, h) in sizes {
+        let s = scene(ProjectionKind::Pinhole, w, h, vec![cloud(6)], 0.2);
+        let frame = s.frame(table1_pose(), 0.0);
+        r.render_into(&frame, &mut fb);
+        let (fresh, _) = Renderer::new(Algorithm::Fast, 2).unwrap().render(&frame);
+        assert!(fb == fresh, "{w}x{h} after other sizes differs");
+    }
+}
+
 /// The fast renderer schedules bands by the last frame's costs: a renderer
 /// with history (of this frame or another) gives the same bits as a new one.
 #[test]
