@@ -405,9 +405,10 @@ fn print_table1(results: &[Measurement]) {
         let classic = results
             .iter()
             .find(|c| c.level == m.level && c.threads == m.threads && c.algorithm == "classic");
+        // Classic ÷ this row, "-" when classic was not measured.
         let speedup = classic
-            .map(|c| c.median_ms / m.median_ms)
-            .unwrap_or(f64::NAN);
+            .map(|c| format!("{:.1}", c.median_ms / m.median_ms))
+            .unwrap_or_else(|| "-".to_string());
         let (paper_ms, paper_x) = match paper {
             Some(&(_, classic_ms, fast_ms)) if m.algorithm == "fast" => (
                 format!("{fast_ms:.0}"),
@@ -417,7 +418,7 @@ fn print_table1(results: &[Measurement]) {
             None => ("-".to_string(), "-".to_string()),
         };
         println!(
-            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8.1} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1}",
+            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1}",
             m.level,
             5u64.pow(m.level),
             m.threads,
