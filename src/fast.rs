@@ -417,7 +417,9 @@ fn render_band(
                    pending: &mut Vec<(u32, Sphere)>,
                    cloud: u32,
                    s: Sphere| {
-        queue.push(Reverse(((entry_bound(&s).to_bits() as u128) << 64) | pending.len() as u128));
+        queue.push(Reverse(
+            ((entry_bound(&s).to_bits() as u128) << 64) | pending.len() as u128,
+        ));
         pending.push((cloud, s));
     };
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {

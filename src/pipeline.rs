@@ -478,6 +478,12 @@ pub fn run(
         ..Default::default()
     };
 
+    // `--realtime=drop` never drops before a first frame is rendered:
+    // with nothing rendered there is nothing for the outputs to repeat (a
+    // loaded machine could miss every 2 ms slot and leave an empty video,
+    // which ffprobe then rejects). The SPEC is silent on the real-time
+    // modes; this is our rule.
+    let rendered_any = AtomicBool::new(false);
     std::thread::scope(|s| {
         let (job_tx, job_rx) = bounded::<Job>(cap);
         let (ren_tx, ren_rx) = bounded::<Rendered>(cap);
@@ -526,6 +532,7 @@ pub fn run(
         // Render workers (rayon inside the renderer), rendering into
         // buffers handed back by the sinks when there are any.
         let (spare_tx, spare_rx) = unbounded::<FrameBuffer>();
+        let rendered_any = &rendered_any;
         for w in 0..opts.render_workers.max(1) {
             let job_rx = job_rx.clone();
             let ren_tx = ren_tx.clone();
@@ -537,6 +544,7 @@ pub fn run(
                     let msg = if stopping_ref() {
                         Rendered::Discarded { seq: job.seq }
                     } else if realtime == RealtimeMode::Drop
+                        && rendered_any.load(Ordering::Relaxed)
                         && job.slot.is_some_and(|slot| Instant::now() > slot + period)
                     {
                         Rendered::Dropped {
@@ -550,6 +558,7 @@ pub fn run(
                             .unwrap_or_else(|_| FrameBuffer::new(0, 0));
                         let t0 = Instant::now();
                         let stats = renderer.render_into(&setup, &mut fb);
+                        rendered_any.store(true, Ordering::Relaxed);
                         let done = Instant::now();
                         let lateness_ms = job
                             .slot

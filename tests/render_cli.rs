@@ -706,6 +706,10 @@ fn realtime_modes_report_lateness_and_drops() {
     let frames = j["frames"].as_u64().unwrap() as usize;
     assert!(dropped > 0, "{j}");
     assert_eq!(frames + dropped, 60, "{j}");
+    // The first frame is never dropped (on a loaded machine every slot
+    // could pass, leaving nothing to repeat and an empty video).
+    assert!(frames >= 1, "{j}");
+    assert!(exr_files(&out).contains(&names("slow", [1])[0]), "{j}");
     assert!(j["lateness_ms"]["max"].as_f64().is_some(), "{j}");
     assert_eq!(exr_files(&out).len(), frames);
     // Dropped frames repeat the previous image: the video keeps its timing.
