@@ -15,8 +15,9 @@
 //!    sphere's bounding rows), taken in runs of [`ROW_LANES`] rows whose
 //!    discriminant and occlusion tests are SIMD compares ([`lanes`]); per
 //!    candidate row the chord by the stable seed eq. 5 (step 5) with the
-//!    direction tables of seed step 6. The hit goes into the pixel's list
-//!    (step 7, see 3).
+//!    direction tables of seed step 6, two rows at a time
+//!    ([`lanes::hit_pair`]). The hit goes into the pixel's list (step 7,
+//!    see 3).
 //! 3. Occlusion, exact: each pixel knows the *saturation depth* of the hits
 //!    it holds, the entry of the hit at which its sorted list first brings
 //!    `Π T'` to `min_transmittance` (SPEC section 4 step 7). A hit entering
@@ -31,7 +32,10 @@
 //!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
 //!    node's leaf children under 4 px are rendered when it is taken,
 //!    nearest first (a few more hits, much less queue work: level 10 −22%
-//!    instructions, level 8 −7%). The final image is that of the full sort.
+//!    instructions, level 8 −7%); under a node one run of rows tall they
+//!    are rendered together over its rectangle, column by column, without
+//!    a rectangle and cull scan of their own (`render_leaf_group`; level
+//!    10 −15%). The final image is that of the full sort.
 //! 4. Each pixel's list is composited front to back at the end of the band,
 //!    straight into the band's columns of the frame buffer.
 //!
