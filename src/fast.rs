@@ -458,15 +458,20 @@ fn render_band(
         let (key_bits, slot) = ((entry >> 64) as u64, entry as u64);
         let (cloud, s) = pending[slot as usize];
         let ci = cloud as usize;
+        let band = Band {
+            frame,
+            slices,
+            first,
+            sun,
+            cloud: ci,
+        };
         // The queue's key is the entry bound itself (see `enqueue`).
         let key = f64::from_bits(key_bits);
         let Some((cols, rows)) = open_rect(&mut px, &mut stats, &s, key) else {
             continue;
         };
         if frame.is_leaf(ci, &s) {
-            render_leaf(
-                frame, &mut px, slices, first, cols, rows, ci, &s, sun, &mut stats,
-            );
+            render_leaf(&band, &mut px, cols, rows, &s, &mut stats);
             continue;
         }
         // Small leaf children are rendered at once, nearest first; the
@@ -495,18 +500,14 @@ fn render_band(
         // scan (as dear as rendering it) are skipped; the run test still
         // skips saturated pixels. Taller parents: each leaf on its own.
         if rows.1 - rows.0 < ROW_LANES as u32 {
-            render_leaf_group(
-                frame, &mut px, slices, first, cols, rows, ci, leaves, sun, &mut stats,
-            );
+            render_leaf_group(&band, &mut px, cols, rows, leaves, &mut stats);
             continue;
         }
         for &(key, leaf) in leaves.iter() {
             let Some((cols, rows)) = open_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
             };
-            render_leaf(
-                frame, &mut px, slices, first, cols, rows, ci, &leaf, sun, &mut stats,
-            );
+            render_leaf(&band, &mut px, cols, rows, &leaf, &mut stats);
         }
     }
 
@@ -546,6 +547,18 @@ fn render_band(
     stats
 }
 
+/// What rendering a leaf in a band needs besides its pixels: the frame,
+/// the band's slices (its first column `first`), the sun in camera space,
+/// and the leaf's cloud.
+#[derive(Clone, Copy)]
+struct Band<'a> {
+    frame: &'a FrameSetup<'a>,
+    slices: &'a [ColumnSlice],
+    first: u32,
+    sun: glam::DVec3,
+    cloud: usize,
+}
+
 /// Sorts a node's leaf children nearest first (entry bound, then index):
 /// an insertion sort, as there are at most five.
 #[inline]
@@ -566,20 +579,22 @@ fn sort_leaves(leaves: &mut [(f64, Sphere)]) {
 
 /// Seed steps 4–6 for one rendered sphere over the band columns `cl0..=cl1`
 /// of its range; `rect_rows` are its bounding rows.
-#[allow(clippy::too_many_arguments)]
 #[inline]
 fn render_leaf(
-    frame: &FrameSetup,
+    band: &Band,
     px: &mut BandPixels,
-    slices: &[ColumnSlice],
-    first: u32,
     (cl0, cl1): (usize, usize),
     rect_rows: (u32, u32),
-    ci: usize,
     s: &Sphere,
-    sun: glam::DVec3,
     stats: &mut RenderStats,
 ) {
+    let Band {
+        frame,
+        slices,
+        first,
+        sun,
+        cloud: ci,
+    } = *band;
     let proj = &frame.scene.projection;
     let s = &frame.leaf_sphere(ci, s);
     let c = s.center;
@@ -625,20 +640,22 @@ fn render_leaf(
 /// is at most one run of [`ROW_LANES`] rows tall, nearest first: seed
 /// steps 4–6 column by column for all of them, each column's run of ray
 /// directions loaded once.
-#[allow(clippy::too_many_arguments)]
-#[inline(never)]
+#[inline]
 fn render_leaf_group(
-    frame: &FrameSetup,
+    band: &Band,
     px: &mut BandPixels,
-    slices: &[ColumnSlice],
-    first: u32,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),
-    ci: usize,
     leaves: &[(f64, Sphere)],
-    sun: glam::DVec3,
     stats: &mut RenderStats,
 ) {
+    let Band {
+        frame,
+        slices,
+        first,
+        sun,
+        cloud: ci,
+    } = *band;
     let proj = &frame.scene.projection;
     let mut group = [(LeafLanes::default(), glam::DVec3::ZERO); 5];
     for (slot, (_, leaf)) in group.iter_mut().zip(leaves) {
