@@ -559,6 +559,20 @@ struct Band<'a> {
     cloud: usize,
 }
 
+impl Band<'_> {
+    /// The sphere leaf `s` of the band's cloud is rendered as (itself or
+    /// its level-of-detail stand-in, [`FrameSetup::leaf_sphere`]): its
+    /// column-independent hit inputs and its centre.
+    #[inline]
+    fn leaf(&self, s: &Sphere, occlusion: bool) -> (LeafLanes, glam::DVec3) {
+        let s = self.frame.leaf_sphere(self.cloud, s);
+        (
+            LeafLanes::new(self.frame, self.cloud, &s, self.sun, occlusion),
+            s.center,
+        )
+    }
+}
+
 /// Sorts a node's leaf children nearest first (entry bound, then index):
 /// an insertion sort, as there are at most five.
 #[inline]
@@ -593,12 +607,10 @@ fn render_leaf(
         slices,
         first,
         sun,
-        cloud: ci,
+        ..
     } = *band;
     let proj = &frame.scene.projection;
-    let s = &frame.leaf_sphere(ci, s);
-    let c = s.center;
-    let mut leaf = LeafLanes::new(frame, ci, s, sun, px.occlusion);
+    let (mut leaf, c) = band.leaf(s, px.occlusion);
     // A sphere a few rows tall takes its bounding rows in every column (the
     // chord test rejects the corners, a lane each); a taller one gets the
     // exact rows of its circle in each slice (seed step 4).
@@ -649,24 +661,16 @@ fn render_leaf_group(
     leaves: &[(f64, Sphere)],
     stats: &mut RenderStats,
 ) {
-    let Band {
-        frame,
-        slices,
-        first,
-        sun,
-        cloud: ci,
-    } = *band;
-    let proj = &frame.scene.projection;
+    let (proj, sun) = (&band.frame.scene.projection, band.sun);
     let mut group = [(LeafLanes::default(), glam::DVec3::ZERO); 5];
     for (slot, (_, leaf)) in group.iter_mut().zip(leaves) {
-        let s = frame.leaf_sphere(ci, leaf);
-        *slot = (LeafLanes::new(frame, ci, &s, sun, px.occlusion), s.center);
+        *slot = band.leaf(leaf, px.occlusion);
     }
     let group = &mut group[..leaves.len()];
     let j = rows.0 as usize;
     let wanted = (1u32 << (rows.1 - rows.0 + 1)) - 1;
-    for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
-        let i = first + cl as u32;
+    for (cl, slice) in band.slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
+        let i = band.first + cl as u32;
         let (cos_col, sin_col) = proj.column_lanes(i);
         let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
         let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
