@@ -785,21 +785,8 @@ impl LeafLanes {
             bits &= bits - 1;
             if bits == 0 {
                 // A lone row: the scalar form (the same bits).
-                if let Some((entry, transmittance, cos_sun)) =
-                    lanes::hit_row(&self.geo, cos_g[k0], sin_g[k0])
-                {
-                    stats.hits_computed += 1;
-                    let row = j + k0;
-                    if entry <= px.saturation_column(cl)[row] {
-                        let order = self.order;
-                        let hit = Hit {
-                            entry,
-                            order,
-                            transmittance,
-                            cos_sun,
-                        };
-                        px.insert(cl, row, hit);
-                    }
+                if let Some(hit) = lanes::hit_row(&self.geo, cos_g[k0], sin_g[k0]) {
+                    self.store(px, cl, j + k0, hit, stats);
                 }
                 return;
             }
@@ -807,22 +794,39 @@ impl LeafLanes {
             bits &= bits - 1;
             let pair = lanes::hit_pair(&self.geo, [cos_g[k0], cos_g[k1]], [sin_g[k0], sin_g[k1]]);
             for (lane, k) in [k0, k1].into_iter().enumerate() {
-                if pair.valid & (1 << lane) == 0 {
-                    continue;
-                }
-                stats.hits_computed += 1;
-                let row = j + k;
-                let entry = pair.entry[lane];
-                if entry <= px.saturation_column(cl)[row] {
-                    let hit = Hit {
-                        entry,
-                        order: self.order,
-                        transmittance: pair.transmittance[lane],
-                        cos_sun: pair.cos_sun[lane],
-                    };
-                    px.insert(cl, row, hit);
+                if pair.valid & (1 << lane) != 0 {
+                    let hit = (
+                        pair.entry[lane],
+                        pair.transmittance[lane],
+                        pair.cos_sun[lane],
+                    );
+                    self.store(px, cl, j + k, hit, stats);
                 }
             }
+        }
+    }
+
+    /// Stores the hit `(entry, T', sun cosine)` of row `row` of band
+    /// column `cl` in its pixel, unless the pixel is saturated in front of
+    /// it (seed step 7 with occlusion).
+    #[inline(always)]
+    fn store(
+        &self,
+        px: &mut BandPixels,
+        cl: usize,
+        row: usize,
+        (entry, transmittance, cos_sun): (f64, f64, f64),
+        stats: &mut RenderStats,
+    ) {
+        stats.hits_computed += 1;
+        if entry <= px.saturation_column(cl)[row] {
+            let hit = Hit {
+                entry,
+                order: self.order,
+                transmittance,
+                cos_sun,
+            };
+            px.insert(cl, row, hit);
         }
     }
 }
