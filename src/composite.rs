@@ -291,7 +291,8 @@ impl PixelAccumulator {
 /// Sorts hits into compositing order, by (entry, order) (seed step 7): an
 /// insertion sort for lists up to 32 hits, which are often nearly sorted
 /// (at level 10 lists reach 20–30 hits when they saturate; the library
-/// sort there cost 2% of the frame), else the library sort. The order is total, so every sort gives the same sequence.
+/// sort there cost 2% of the frame), else the library sort. The order is
+/// total, so every sort gives the same sequence.
 #[inline]
 pub fn sort_hits(list: &mut [Hit]) {
     if list.len() <= 32 {

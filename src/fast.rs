@@ -638,11 +638,9 @@ fn render_leaf(
         while j <= j1 {
             let run = j..j + ROW_LANES;
             let cos_run: &[f64; ROW_LANES] = cos_col[run.clone()].try_into().unwrap();
-            let sin_run: &[f64; ROW_LANES] = sin_col[run.clone()].try_into().unwrap();
-            let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[run].try_into().unwrap();
+            let sin_run: &[f64; ROW_LANES] = sin_col[run].try_into().unwrap();
             let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
-            let bits = wanted & leaf.candidates(cos_run, sin_run, sat_run);
-            leaf.render_rows(px, cl, j, bits, (cos_run, sin_run), stats);
+            leaf.render_run(px, cl, j, wanted, (cos_run, sin_run), stats);
             j += ROW_LANES;
         }
     }
@@ -677,14 +675,9 @@ fn render_leaf_group(
         let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
         for (leaf, c) in group.iter_mut() {
             stats.spheres_tested += 1;
-            if !leaf.set_slice(slice, *c, sun_a) {
-                continue;
+            if leaf.set_slice(slice, *c, sun_a) {
+                leaf.render_run(px, cl, j, wanted, (cos_run, sin_run), stats);
             }
-            let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
-                .try_into()
-                .unwrap();
-            let bits = wanted & leaf.candidates(cos_run, sin_run, sat_run);
-            leaf.render_rows(px, cl, j, bits, (cos_run, sin_run), stats);
         }
     }
 }
@@ -762,6 +755,27 @@ impl LeafLanes {
         }
         let g = &self.geo;
         open & lanes::near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g)
+    }
+
+    /// Seed steps 5–7 for the rows `wanted` of the run from row `j` of band
+    /// column `cl` (ray directions `cos_g`, `sin_g`): its candidate rows
+    /// ([`Self::candidates`], against the pixels' current saturation) and
+    /// their hits ([`Self::render_rows`]).
+    #[inline(always)]
+    fn render_run(
+        &self,
+        px: &mut BandPixels,
+        cl: usize,
+        j: usize,
+        wanted: u32,
+        runs: (&[f64; ROW_LANES], &[f64; ROW_LANES]),
+        stats: &mut RenderStats,
+    ) {
+        let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
+            .try_into()
+            .unwrap();
+        let bits = wanted & self.candidates(runs.0, runs.1, sat_run);
+        self.render_rows(px, cl, j, bits, runs, stats);
     }
 
     /// Seed steps 5–7 for the candidate rows `bits` of the run from row

@@ -115,7 +115,7 @@ pub fn hit_row(s: &SliceSphere, cg: f64, sg: f64) -> Option<(f64, f64, f64)> {
 pub fn hit_pair(s: &SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> HitPair {
     #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
     // SAFETY: as in `open_rows`: SSE2 is enabled for the whole build.
-    return unsafe { sse2_hit::hit_pair(s, cos_g, sin_g) };
+    return unsafe { sse2::hit_pair(s, cos_g, sin_g) };
     #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
     portable::hit_pair(s, cos_g, sin_g)
 }
@@ -171,11 +171,13 @@ mod portable {
     }
 }
 
-/// SSE2 forms: rows in pairs, `_mm_set_pd` loads (no pointers). The
-/// functions are safe inside; only calling them needs SSE2 present.
+/// SSE2 forms: rows in pairs, `_mm_set_pd` loads and lane extracts (no
+/// pointers). The functions are safe inside; only calling them needs SSE2
+/// present.
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 mod sse2 {
-    use super::Run;
+    use super::{HitPair, Run, SliceSphere};
+    use crate::composite::{EXP2_64THS, EXP_NEG_CONSTANTS as K};
     use std::arch::x86_64::*;
 
     #[inline]
@@ -224,13 +226,6 @@ mod sse2 {
         }
         bits
     }
-}
-
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-mod sse2_hit {
-    use super::{HitPair, SliceSphere};
-    use crate::composite::{EXP2_64THS, EXP_NEG_CONSTANTS as K};
-    use std::arch::x86_64::*;
 
     /// `a` where `mask`, else `b`.
     #[inline]
