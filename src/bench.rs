@@ -8,6 +8,7 @@
 //! reset before each measurement through `/proc/self/clear_refs`).
 
 use crate::config::Config;
+use crate::cpu::Isa;
 use crate::fast::FastOptions;
 use crate::render::Renderer;
 use crate::scene::{Algorithm, RenderStats};
@@ -59,6 +60,10 @@ pub struct BenchArgs {
     /// Level-of-detail fraction of the realtime preset's LOD row.
     #[arg(long, default_value_t = DEFAULT_LOD_FRACTION)]
     pub lod_fraction: f64,
+    /// Which build of the hot loops runs (both algorithms): `detect` takes
+    /// x86-64-v3 when the CPU has it; `baseline` measures without it.
+    #[arg(long, value_enum, default_value_t = Isa::Detect)]
+    pub isa: Isa,
 }
 
 /// The LOD fraction of the realtime preset: a sphere is drawn as it is,
@@ -85,6 +90,8 @@ pub struct Measurement {
     pub height: u32,
     /// `fast` or `classic`.
     pub algorithm: &'static str,
+    /// The build of the hot loops that ran: `x86-64-v3` or `baseline`.
+    pub isa: &'static str,
     /// Level-of-detail fraction, if on.
     pub lod_pixel_fraction: Option<f64>,
     /// Median wall time of the runs, ms.
@@ -152,13 +159,18 @@ struct Case {
 }
 
 /// Renders `case` once for warm-up and `runs` times timed.
-fn measure(case: &Case, runs: usize) -> Result<(Measurement, crate::composite::FrameBuffer)> {
+fn measure(
+    case: &Case,
+    runs: usize,
+    isa: Isa,
+) -> Result<(Measurement, crate::composite::FrameBuffer)> {
     let cfg = &case.config;
     cfg.validate().context("bench config")?;
     let scene = cfg.scene();
     let renderer = Renderer::new(case.algorithm, case.threads)?.with_fast_options(FastOptions {
         band_width: cfg.render.band_width,
         occlusion: case.occlusion,
+        isa,
     });
     reset_peak_rss();
     let frame = scene.frame(cfg.camera_pose(), 0.0);
@@ -179,6 +191,7 @@ fn measure(case: &Case, runs: usize) -> Result<(Measurement, crate::composite::F
         width: cfg.image.width,
         height: cfg.image.height,
         algorithm: case.algorithm.name(),
+        isa: renderer.isa().build_name(),
         lod_pixel_fraction: cfg.render.lod_pixel_fraction,
         median_ms: median(times.clone()),
         min_ms: times.iter().copied().fold(f64::INFINITY, f64::min),
@@ -222,6 +235,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if args.runs == 0 {
         bail!("--runs = 0: allowed 1 or more");
     }
+    println!("hot loops: {} build", args.isa.build_name());
     let loaded = args.config.load()?;
     let base = loaded.config;
     let mut results = Vec::new();
@@ -246,7 +260,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                             "measuring level {level}, {threads} thread(s), {}",
                             algorithm.name()
                         );
-                        results.push(measure(&case, args.runs)?.0);
+                        results.push(measure(&case, args.runs, args.isa)?.0);
                     }
                 }
             }
@@ -334,7 +348,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
     let mut exact10 = None;
     for row in rows {
         eprintln!("measuring {}, {} thread(s)", row.name, row.threads);
-        let (mut m, fb) = measure(&row, args.runs)?;
+        let (mut m, fb) = measure(&row, args.runs, args.isa)?;
         if row.config.cloud.levels == 10 && row.config.render.lod_pixel_fraction.is_none() {
             exact10 = Some(fb);
         } else if let (Some(_), Some(exact)) = (row.config.render.lod_pixel_fraction, &exact10) {
@@ -354,11 +368,13 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
     let exact_far = measure(
         &case("level 8 exact, 2x distance", far.clone(), fast, 2, None),
         args.runs,
+        args.isa,
     )?;
     far.render.lod_pixel_fraction = Some(args.lod_fraction);
     let (mut lod_far, fb) = measure(
         &case("level 8 LOD, 2x distance", far, fast, 2, None),
         args.runs,
+        args.isa,
     )?;
     let (mean, p99) = alpha_error(&fb, &exact_far.1);
     lod_far.mean_abs_delta_alpha = Some(mean);
@@ -378,7 +394,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
         )
     };
     eprintln!("measuring level 8 without occlusion culling, 2 thread(s)");
-    out.push(measure(&full, args.runs)?.0);
+    out.push(measure(&full, args.runs, args.isa)?.0);
     // Fast ÷ classic at level 8, same threads.
     for threads in [1, 2] {
         let classic = case(
@@ -389,7 +405,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
             None,
         );
         eprintln!("measuring level 8 classic, {threads} thread(s)");
-        out.push(measure(&classic, args.runs.min(3))?.0);
+        out.push(measure(&classic, args.runs.min(3), args.isa)?.0);
     }
     Ok(out)
 }

@@ -414,7 +414,7 @@ impl Projection {
     /// pixel centres between its tangent planes, with one shared reciprocal;
     /// otherwise [`Projection::columns_for_sphere`] and
     /// [`Projection::rows_for_sphere`], widened by a pixel.
-    #[inline]
+    #[inline(always)]
     pub fn screen_rect(&self, c: DVec3, r: f64) -> Option<((u32, u32), (u32, u32))> {
         // Pinhole rays all run towards +z: a sphere wholly behind the
         // image plane's parallel through the eye is never met.

@@ -9,6 +9,7 @@
 //! speed ratio measures the algorithms.
 
 use crate::composite::{chord, composite_sorted, hit_order, make_hit, FrameBuffer, Hit};
+use crate::cpu::Isa;
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use rayon::prelude::*;
@@ -23,7 +24,7 @@ struct Scratch {
 /// Renders one frame with the classic per-ray tracer on the current rayon
 /// pool into `fb` (reshaped to the image; every pixel overwritten). Rows
 /// are the parallel unit.
-pub fn render_into(frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
+pub fn render_into(frame: &FrameSetup, isa: Isa, fb: &mut FrameBuffer) -> RenderStats {
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
@@ -33,16 +34,7 @@ pub fn render_into(frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
         .zip(fb.depth.par_chunks_mut(w as usize))
         .enumerate()
         .map_init(Scratch::default, |scratch, (j, (rgba_row, depth_row))| {
-            let mut stats = RenderStats::default();
-            let row = std::time::Instant::now();
-            for i in 0..w {
-                let (px, z) = trace_pixel(frame, i, j as u32, scratch, &mut stats);
-                rgba_row[i as usize] = px;
-                depth_row[i as usize] = z;
-            }
-            // The row's time less its compositing is its tracing.
-            stats.descend_ns = (row.elapsed().as_nanos() as u64).saturating_sub(stats.composite_ns);
-            stats
+            render_row(frame, isa, j as u32, scratch, rgba_row, depth_row)
         })
         .collect();
     let mut stats = RenderStats::default();
@@ -52,7 +44,63 @@ pub fn render_into(frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
     stats
 }
 
+/// Renders image row `j`: [`render_row_body`] built for x86-64-v3 when the
+/// CPU has it and `isa` allows, as the fast renderer's bands are (the same care for both,
+/// so that their ratio measures the algorithms), else for the baseline.
+fn render_row(
+    frame: &FrameSetup,
+    isa: Isa,
+    j: u32,
+    scratch: &mut Scratch,
+    rgba_row: &mut [[f32; 4]],
+    depth_row: &mut [f32],
+) -> RenderStats {
+    #[cfg(target_arch = "x86_64")]
+    if isa.wide() {
+        // SAFETY: `render_row_v3` only differs from the baseline in the
+        // instructions it may use, and `Isa::wide` has just checked at
+        // run time that this CPU has every feature it is compiled for.
+        return unsafe { render_row_v3(frame, j, scratch, rgba_row, depth_row) };
+    }
+    render_row_body(frame, j, scratch, rgba_row, depth_row)
+}
+
+/// [`render_row_body`] compiled for x86-64-v3; the same image bit for bit
+/// (see `fast::render_band_v3`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn render_row_v3(
+    frame: &FrameSetup,
+    j: u32,
+    scratch: &mut Scratch,
+    rgba_row: &mut [[f32; 4]],
+    depth_row: &mut [f32],
+) -> RenderStats {
+    render_row_body(frame, j, scratch, rgba_row, depth_row)
+}
+
+/// Traces every pixel of row `j` (inlined into each build of
+/// [`render_row`]).
+#[inline(always)]
+fn render_row_body(
+    frame: &FrameSetup,
+    j: u32,
+    scratch: &mut Scratch,
+    rgba_row: &mut [[f32; 4]],
+    depth_row: &mut [f32],
+) -> RenderStats {
+    let mut stats = RenderStats::default();
+    let row = std::time::Instant::now();
+    for (i, (px, z)) in rgba_row.iter_mut().zip(depth_row.iter_mut()).enumerate() {
+        (*px, *z) = trace_pixel(frame, i as u32, j, scratch, &mut stats);
+    }
+    // The row's time less its compositing is its tracing.
+    stats.descend_ns = (row.elapsed().as_nanos() as u64).saturating_sub(stats.composite_ns);
+    stats
+}
+
 /// Traces the ray of pixel (i, j).
+#[inline(always)]
 fn trace_pixel(
     frame: &FrameSetup,
     i: u32,

@@ -44,6 +44,7 @@
 
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
 use crate::composite::{hit_order, sort_hits, FrameBuffer, Hit, PixelAccumulator};
+use crate::cpu::Isa;
 use crate::lanes::{self, SliceSphere};
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
@@ -63,6 +64,8 @@ pub struct FastOptions {
     pub band_width: u32,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
+    /// Which build of the band renderer runs ([`render_band`]).
+    pub isa: Isa,
 }
 
 impl Default for FastOptions {
@@ -70,6 +73,7 @@ impl Default for FastOptions {
         FastOptions {
             band_width: 32,
             occlusion: true,
+            isa: Isa::Detect,
         }
     }
 }
@@ -350,8 +354,52 @@ pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStat
     (fb, stats)
 }
 
-/// Renders columns `first .. first + columns`.
+/// Renders columns `first .. first + columns`: [`render_band_body`] built
+/// for x86-64-v3 (AVX2, FMA, BMI1/2, LZCNT) when the CPU has it and
+/// `opts.isa` allows, else for the baseline.
 fn render_band(
+    frame: &FrameSetup,
+    opts: FastOptions,
+    first: u32,
+    columns: u32,
+    target: &mut BandTarget,
+    scratch: &mut BandScratch,
+) -> RenderStats {
+    #[cfg(target_arch = "x86_64")]
+    if opts.isa.wide() {
+        // SAFETY: `render_band_v3` only differs from the baseline in the
+        // instructions it may use, and `Isa::wide` has just checked at
+        // run time that this CPU has every feature it is compiled for.
+        return unsafe { render_band_v3(frame, opts, first, columns, target, scratch) };
+    }
+    render_band_body(frame, opts, first, columns, target, scratch)
+}
+
+/// [`render_band_body`] compiled for x86-64-v3. The image is the baseline's
+/// bit for bit: the same IEEE operations in the same order (Rust never
+/// contracts a multiply and an add into an FMA unless asked, so enabling
+/// `fma` only lets explicit `mul_add`s use the instruction, and there are
+/// none in the renderer); the wider features give VEX three-operand forms,
+/// `tzcnt`/`blsr` in the bit loops and fewer moves (table1, instructions
+/// per frame: see BENCHMARKS.md). Tested against the baseline build by
+/// `wide_isa_renders_the_baseline_image`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn render_band_v3(
+    frame: &FrameSetup,
+    opts: FastOptions,
+    first: u32,
+    columns: u32,
+    target: &mut BandTarget,
+    scratch: &mut BandScratch,
+) -> RenderStats {
+    render_band_body(frame, opts, first, columns, target, scratch)
+}
+
+/// Renders columns `first .. first + columns` (inlined into each build of
+/// [`render_band`]).
+#[inline(always)]
+fn render_band_body(
     frame: &FrameSetup,
     opts: FastOptions,
     first: u32,
@@ -365,7 +413,6 @@ fn render_band(
     let min_t = frame.scene.options.min_transmittance;
     let slices = &proj.columns()[first as usize..(first + columns) as usize];
     let (edge0, edge1) = (slices[0], slices[slices.len() - 1]);
-    let last = first + columns - 1;
     let mut stats = RenderStats::default();
     let started = std::time::Instant::now();
 
@@ -432,28 +479,10 @@ fn render_band(
             enqueue(queue, pending, ci as u32, cloud.root);
         }
     }
-    // A sphere's bounding rectangle: band columns (local) and rows.
-    let band_rect = |c: glam::DVec3, r: f64| -> Option<((usize, usize), (u32, u32))> {
-        let ((lo, hi), rows) = proj.screen_rect(c, r)?;
-        let (lo, hi) = (lo.max(first), hi.min(last));
-        (lo <= hi).then(|| (((lo - first) as usize, (hi - first) as usize), rows))
-    };
-
     // Leaves of more than this angular radius (4 px) are queued like
     // nodes: their order matters more than the queue's cost (instructions,
     // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
     let queued_leaf_angle = 4.0 * proj.pixel_angle();
-    // The band rectangle of a subtree of entry bound `key` with an open
-    // pixel in it; `None` when it is off the band or every pixel it can
-    // reach is saturated in front of it (culled).
-    let open_rect = |px: &mut BandPixels, stats: &mut RenderStats, s: &Sphere, key: f64| {
-        let (cols, rows) = band_rect(s.center, s.bound())?;
-        if opts.occlusion && !covers_open_pixel(px, cols, rows, key) {
-            stats.subtrees_culled += 1;
-            return None;
-        }
-        Some((cols, rows))
-    };
     while let Some(Reverse(entry)) = queue.pop() {
         let (key_bits, slot) = ((entry >> 64) as u64, entry as u64);
         let (cloud, s) = pending[slot as usize];
@@ -467,7 +496,7 @@ fn render_band(
         };
         // The queue's key is the entry bound itself (see `enqueue`).
         let key = f64::from_bits(key_bits);
-        let Some((cols, rows)) = open_rect(&mut px, &mut stats, &s, key) else {
+        let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &s, key) else {
             continue;
         };
         if frame.is_leaf(ci, &s) {
@@ -504,7 +533,7 @@ fn render_band(
             continue;
         }
         for &(key, leaf) in leaves.iter() {
-            let Some((cols, rows)) = open_rect(&mut px, &mut stats, &leaf, key) else {
+            let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
             };
             render_leaf(&band, &mut px, cols, rows, &leaf, &mut stats);
@@ -560,6 +589,36 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
+    /// The band rectangle (band columns, rows) of a subtree of bound `s`
+    /// and entry bound `key` with an open pixel in it; `None` when it is
+    /// off the band or every pixel it can reach is saturated in front of
+    /// it (culled).
+    #[inline(always)]
+    fn open_rect(
+        &self,
+        px: &mut BandPixels,
+        stats: &mut RenderStats,
+        s: &Sphere,
+        key: f64,
+    ) -> Option<((usize, usize), (u32, u32))> {
+        let ((lo, hi), rows) = self
+            .frame
+            .scene
+            .projection
+            .screen_rect(s.center, s.bound())?;
+        let last = self.first + self.slices.len() as u32 - 1;
+        let (lo, hi) = (lo.max(self.first), hi.min(last));
+        if lo > hi {
+            return None;
+        }
+        let cols = ((lo - self.first) as usize, (hi - self.first) as usize);
+        if px.occlusion && !covers_open_pixel(px, cols, rows, key) {
+            stats.subtrees_culled += 1;
+            return None;
+        }
+        Some((cols, rows))
+    }
+
     /// The sphere leaf `s` of the band's cloud is rendered as (itself or
     /// its level-of-detail stand-in, [`FrameSetup::leaf_sphere`]): its
     /// column-independent hit inputs and its centre.
@@ -593,7 +652,7 @@ fn sort_leaves(leaves: &mut [(f64, Sphere)]) {
 
 /// Seed steps 4–6 for one rendered sphere over the band columns `cl0..=cl1`
 /// of its range; `rect_rows` are its bounding rows.
-#[inline]
+#[inline(always)]
 fn render_leaf(
     band: &Band,
     px: &mut BandPixels,
@@ -650,7 +709,7 @@ fn render_leaf(
 /// is at most one run of [`ROW_LANES`] rows tall, nearest first: seed
 /// steps 4–6 column by column for all of them, each column's run of ray
 /// directions loaded once.
-#[inline]
+#[inline(always)]
 fn render_leaf_group(
     band: &Band,
     px: &mut BandPixels,
@@ -852,7 +911,7 @@ impl LeafLanes {
 /// is closed in one compare; otherwise its bound is refreshed from its rows
 /// (one run of compares) and, if still open, its rows in the rectangle are
 /// looked at.
-#[inline]
+#[inline(always)]
 fn covers_open_pixel(
     px: &mut BandPixels,
     (cl0, cl1): (usize, usize),

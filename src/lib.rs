@@ -16,6 +16,7 @@ pub mod classic;
 pub mod cli;
 pub mod composite;
 pub mod config;
+pub mod cpu;
 pub mod fast;
 pub mod frames;
 pub mod lanes;

@@ -134,7 +134,7 @@ static SPIN_TABLE: std::sync::LazyLock<[[(f64, f64); 1 << SPIN_DIGIT_BITS]; 3]> 
 /// angle split into three 7-bit digits, each looked up, then composed by
 /// the angle-sum formulas (within a few ulp of `sin_cos`, tested; libm's
 /// `sin_cos` was a quarter of generating the children).
-#[inline]
+#[inline(always)]
 fn spin_sin_cos(h: u64) -> (f64, f64) {
     let m = h & ((1 << SPIN_BITS) - 1);
     let mask = (1 << SPIN_DIGIT_BITS) - 1;
@@ -194,6 +194,7 @@ impl CloudGenerator {
     /// turns about the vertical at `evolution · f · s^−(k−1)` rad/s, f in
     /// [−1, 1]: finer levels turn faster, in proportion to their smaller
     /// offsets, so every level moves at about the same speed in metres.
+    #[inline(always)]
     pub fn child_offsets(&self, parent: u64, parent_level: u32, r: f64, t: f64) -> [DVec3; 5] {
         let set_hash = hash(self.spec.seed, parent, 0x5E7);
         let (ss, sc) = spin_sin_cos(set_hash);
@@ -254,7 +255,7 @@ impl CloudGenerator {
     /// The five children of `parent` at time `t`, in the same frame as the
     /// parent, given `rotate` mapping world offsets into that frame (the
     /// identity for world space, `M`'s rotation for camera space).
-    #[inline]
+    #[inline(always)]
     pub fn children_with(
         &self,
         parent: &Sphere,

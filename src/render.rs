@@ -2,6 +2,7 @@
 //! and work counters out, on a thread pool of a chosen size.
 
 use crate::composite::FrameBuffer;
+use crate::cpu::Isa;
 use crate::fast::{BandSchedule, FastOptions};
 use crate::scene::{Algorithm, FrameSetup, RenderStats};
 use std::sync::{Arc, Mutex};
@@ -24,6 +25,7 @@ pub enum RenderError {
 #[derive(Clone)]
 pub struct Renderer {
     algorithm: Algorithm,
+    /// Fast tuning; its `isa` is the classic renderer's too.
     fast: FastOptions,
     pool: Arc<rayon::ThreadPool>,
     /// Band costs of the last fast frame. A clone rendering at the same
@@ -51,6 +53,18 @@ impl Renderer {
     pub fn with_fast_options(mut self, fast: FastOptions) -> Self {
         self.fast = fast;
         self
+    }
+
+    /// The same renderer running another build of both algorithms' hot
+    /// loops (image unchanged; [`Isa`]).
+    pub fn with_isa(mut self, isa: Isa) -> Self {
+        self.fast.isa = isa;
+        self
+    }
+
+    /// The build of the hot loops this renderer runs, both algorithms.
+    pub fn isa(&self) -> Isa {
+        self.fast.isa
     }
 
     /// The algorithm.
@@ -81,7 +95,7 @@ impl Renderer {
                     crate::fast::render_into(frame, self.fast, fb, &mut BandSchedule::default())
                 }
             },
-            Algorithm::Classic => crate::classic::render_into(frame, fb),
+            Algorithm::Classic => crate::classic::render_into(frame, self.fast.isa, fb),
         })
     }
 }

@@ -259,6 +259,7 @@ fn occlusion_is_exact() {
                 .with_fast_options(FastOptions {
                     band_width,
                     occlusion,
+                    ..FastOptions::default()
                 });
             let (fb, stats) = r.render(&frame);
             images.push((fb, stats));
@@ -327,6 +328,7 @@ fn band_schedule_never_changes_the_image() {
         .with_fast_options(FastOptions {
             band_width: 8,
             occlusion: true,
+            ..FastOptions::default()
         });
     let (first, _) = r.render(&frame);
     let (again, _) = r.render(&frame);
@@ -351,4 +353,46 @@ fn level_of_detail_agrees() {
 fn render_stats(s: &Scene) -> u64 {
     let r = Renderer::new(Algorithm::Fast, 2).unwrap();
     r.render(&s.frame(table1_pose(), 0.0)).1.spheres_tested
+}
+
+/// The x86-64-v3 build of the fast renderer (AVX2, FMA, BMI; chosen at run
+/// time) renders the baseline build's image bit for bit, and so does the
+/// classic one's: the scene from outside and from inside the cloud, exact
+/// and with level of detail. Without those features both runs take the
+/// baseline (said on stderr), and the test checks only that.
+#[test]
+fn wide_isa_renders_the_baseline_image() {
+    use cloudslice::cpu::Isa;
+    if !cloudslice::cpu::has_x86_64_v3() {
+        eprintln!("this CPU lacks x86-64-v3: both builds are the baseline");
+    }
+    let inside = CameraPose::from_attitude(DVec3::new(50.0, 100.0, -200.0), 30.0, 5.0, 0.0);
+    for lod in [None, Some(2.0)] {
+        let s = Scene::new(
+            Projection::new(ProjectionKind::Pinhole, 160, 120, 60.0, None),
+            vec![cloud(7)],
+            Shading::default(),
+            RenderOptions {
+                min_transmittance: 0.2,
+                lod_pixel_fraction: lod,
+            },
+        );
+        for pose in [table1_pose(), inside] {
+            let frame = s.frame(pose, 0.0);
+            let mut images = Vec::new();
+            for alg in [Algorithm::Fast, Algorithm::Classic] {
+                for isa in [Isa::Baseline, Isa::Detect] {
+                    let r = Renderer::new(alg, 2).unwrap().with_isa(isa);
+                    images.push((alg, isa, r.render(&frame).0));
+                }
+            }
+            let (_, _, reference) = &images[0];
+            for (alg, isa, fb) in &images[1..] {
+                assert!(
+                    fb == reference,
+                    "{alg:?} {isa:?} differs from the fast baseline (lod {lod:?})"
+                );
+            }
+        }
+    }
 }
