@@ -45,7 +45,7 @@
 use crate::camera::{ColumnSlice, Projection, ROW_LANES};
 use crate::composite::{hit_order, sort_hits, FrameBuffer, Hit, PixelAccumulator};
 use crate::cpu::Isa;
-use crate::lanes::{self, SliceSphere};
+use crate::lanes::{self, BaselineTests, RunTests, SliceSphere};
 use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
@@ -111,7 +111,9 @@ thread_local! {
 /// column-major with a padded column stride (`column * stride + row`,
 /// `stride = H + ROW_LANES`) so that any [`ROW_LANES`] rows from a real row
 /// load as one run; padding pixels are never touched.
-struct BandPixels<'a> {
+struct BandPixels<'a, L: RunTests> {
+    /// The run tests of the build that runs.
+    tests: L,
     /// Per pixel: the hits that can still be composited (see [`Self::insert`]).
     hits: &'a mut [Vec<Hit>],
     /// Per pixel: entry of the hit at which the list saturates (infinity
@@ -134,7 +136,7 @@ struct BandPixels<'a> {
     occlusion: bool,
 }
 
-impl BandPixels<'_> {
+impl<L: RunTests> BandPixels<'_, L> {
     /// The saturation depths of band column `cl`, padding included.
     #[inline]
     fn saturation_column(&self, cl: usize) -> &[f64] {
@@ -366,13 +368,13 @@ fn render_band(
     scratch: &mut BandScratch,
 ) -> RenderStats {
     #[cfg(target_arch = "x86_64")]
-    if opts.isa.wide() {
+    if let (true, Some(avx)) = (opts.isa.wide(), lanes::AvxTests::detect()) {
         // SAFETY: `render_band_v3` only differs from the baseline in the
         // instructions it may use, and `Isa::wide` has just checked at
         // run time that this CPU has every feature it is compiled for.
-        return unsafe { render_band_v3(frame, opts, first, columns, target, scratch) };
+        return unsafe { render_band_v3(frame, opts, first, columns, target, scratch, avx) };
     }
-    render_band_body(frame, opts, first, columns, target, scratch)
+    render_band_body(frame, opts, first, columns, target, scratch, BaselineTests)
 }
 
 /// [`render_band_body`] compiled for x86-64-v3. The image is the baseline's
@@ -381,7 +383,8 @@ fn render_band(
 /// `fma` only lets explicit `mul_add`s use the instruction, and there are
 /// none in the renderer); the wider features give VEX three-operand forms,
 /// `tzcnt`/`blsr` in the bit loops and fewer moves (table1, instructions
-/// per frame: see BENCHMARKS.md). Tested against the baseline build by
+/// per frame: see BENCHMARKS.md), and the run tests take four rows an
+/// instruction ([`lanes::AvxTests`]). Tested against the baseline build by
 /// `wide_isa_renders_the_baseline_image`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
@@ -392,20 +395,22 @@ fn render_band_v3(
     columns: u32,
     target: &mut BandTarget,
     scratch: &mut BandScratch,
+    tests: lanes::AvxTests,
 ) -> RenderStats {
-    render_band_body(frame, opts, first, columns, target, scratch)
+    render_band_body(frame, opts, first, columns, target, scratch, tests)
 }
 
-/// Renders columns `first .. first + columns` (inlined into each build of
-/// [`render_band`]).
+/// Renders columns `first .. first + columns` with the run tests `tests`
+/// (inlined into each build of [`render_band`]).
 #[inline(always)]
-fn render_band_body(
+fn render_band_body<L: RunTests>(
     frame: &FrameSetup,
     opts: FastOptions,
     first: u32,
     columns: u32,
     target: &mut BandTarget,
     scratch: &mut BandScratch,
+    tests: L,
 ) -> RenderStats {
     let proj: &Projection = &frame.scene.projection;
     let h = proj.height as usize;
@@ -445,6 +450,7 @@ fn render_band_body(
         .block_max
         .resize(columns as usize * blocks, f64::INFINITY);
     let mut px = BandPixels {
+        tests,
         hits: &mut scratch.hits[..n_pixels],
         saturation: &mut scratch.saturation[..n_pixels],
         product: &mut scratch.product[..n_pixels],
@@ -594,9 +600,9 @@ impl Band<'_> {
     /// off the band or every pixel it can reach is saturated in front of
     /// it (culled).
     #[inline(always)]
-    fn open_rect(
+    fn open_rect<L: RunTests>(
         &self,
-        px: &mut BandPixels,
+        px: &mut BandPixels<L>,
         stats: &mut RenderStats,
         s: &Sphere,
         key: f64,
@@ -653,9 +659,9 @@ fn sort_leaves(leaves: &mut [(f64, Sphere)]) {
 /// Seed steps 4–6 for one rendered sphere over the band columns `cl0..=cl1`
 /// of its range; `rect_rows` are its bounding rows.
 #[inline(always)]
-fn render_leaf(
+fn render_leaf<L: RunTests>(
     band: &Band,
-    px: &mut BandPixels,
+    px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rect_rows: (u32, u32),
     s: &Sphere,
@@ -710,9 +716,9 @@ fn render_leaf(
 /// steps 4–6 column by column for all of them, each column's run of ray
 /// directions loaded once.
 #[inline(always)]
-fn render_leaf_group(
+fn render_leaf_group<L: RunTests>(
     band: &Band,
-    px: &mut BandPixels,
+    px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),
     leaves: &[(f64, Sphere)],
@@ -802,18 +808,19 @@ impl LeafLanes {
     /// the occlusion test first (the cheaper one, and the one that fails
     /// most under a saturated front).
     #[inline(always)]
-    fn candidates(
+    fn candidates<L: RunTests>(
         &self,
+        tests: L,
         cos_g: &[f64; ROW_LANES],
         sin_g: &[f64; ROW_LANES],
         saturation: &[f64; ROW_LANES],
     ) -> u32 {
-        let open = lanes::open_rows(self.key, saturation);
+        let open = tests.open_rows(self.key, saturation);
         if open == 0 {
             return 0;
         }
         let g = &self.geo;
-        open & lanes::near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g)
+        open & tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g)
     }
 
     /// Seed steps 5–7 for the rows `wanted` of the run from row `j` of band
@@ -821,9 +828,9 @@ impl LeafLanes {
     /// ([`Self::candidates`], against the pixels' current saturation) and
     /// their hits ([`Self::render_rows`]).
     #[inline(always)]
-    fn render_run(
+    fn render_run<L: RunTests>(
         &self,
-        px: &mut BandPixels,
+        px: &mut BandPixels<L>,
         cl: usize,
         j: usize,
         wanted: u32,
@@ -833,7 +840,7 @@ impl LeafLanes {
         let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
             .try_into()
             .unwrap();
-        let bits = wanted & self.candidates(runs.0, runs.1, sat_run);
+        let bits = wanted & self.candidates(px.tests, runs.0, runs.1, sat_run);
         self.render_rows(px, cl, j, bits, runs, stats);
     }
 
@@ -844,9 +851,9 @@ impl LeafLanes {
     /// in its pixel. Table1, instructions per frame against one row at a
     /// time: level 6 −9%, level 8 −3%, level 10 even.
     #[inline(always)]
-    fn render_rows(
+    fn render_rows<L: RunTests>(
         &self,
-        px: &mut BandPixels,
+        px: &mut BandPixels<L>,
         cl: usize,
         j: usize,
         mut bits: u32,
@@ -883,9 +890,9 @@ impl LeafLanes {
     /// column `cl` in its pixel, unless the pixel is saturated in front of
     /// it (seed step 7 with occlusion).
     #[inline(always)]
-    fn store(
+    fn store<L: RunTests>(
         &self,
-        px: &mut BandPixels,
+        px: &mut BandPixels<L>,
         cl: usize,
         row: usize,
         (entry, transmittance, cos_sun): (f64, f64, f64),
@@ -912,8 +919,8 @@ impl LeafLanes {
 /// (one run of compares) and, if still open, its rows in the rectangle are
 /// looked at.
 #[inline(always)]
-fn covers_open_pixel(
-    px: &mut BandPixels,
+fn covers_open_pixel<L: RunTests>(
+    px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),
     key: f64,
@@ -927,7 +934,7 @@ fn covers_open_pixel(
         return (cl0..=cl1).any(|cl| {
             let at = cl * px.stride + j0;
             let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
-            lanes::open_rows(key, run) & in_rect != 0
+            px.tests.open_rows(key, run) & in_rect != 0
         });
     }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
@@ -939,7 +946,7 @@ fn covers_open_pixel(
             }
             let at = cl * px.stride + b * ROW_LANES;
             let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
-            let m = lanes::run_max(run);
+            let m = px.tests.run_max(run);
             *bound = m;
             if key > m {
                 continue;
@@ -949,7 +956,7 @@ fn covers_open_pixel(
             let lo = j0.saturating_sub(row0);
             let hi = (j1 - row0).min(ROW_LANES - 1);
             let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
-            let open = lanes::open_rows(key, run) & in_rect != 0;
+            let open = px.tests.open_rows(key, run) & in_rect != 0;
             if open {
                 return true;
             }

@@ -5,9 +5,10 @@
 //! only `unsafe` is calling the SSE2 functions, sound because the build
 //! enables SSE2 for the whole program. Both forms do the same IEEE
 //! operations in the same order, so they give the same masks (tested), and
-//! the image does not depend on which one ran. (An AVX-512 form, one
-//! register per run, chosen at run time, measured no faster on this
-//! machine and was dropped.)
+//! the image does not depend on which one ran. [`RunTests`] picks the
+//! SSE2 forms or AVX ones (four rows per instruction) for the build of the
+//! hot loops that runs. (An AVX-512 form, one register per run, called out
+//! of line from the baseline build, measured no faster and was dropped.)
 
 use crate::camera::ROW_LANES;
 
@@ -48,6 +49,137 @@ pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> 
     return unsafe { sse2::near_rows(a, b, d2, r2, cos_g, sin_g) };
     #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
     portable::near_rows(a, b, d2, r2, cos_g, sin_g)
+}
+
+/// The three run tests of one build of the hot loops: [`BaselineTests`]
+/// (the functions above) or [`AvxTests`] (four rows per instruction). Both
+/// give the same masks and maxima bit for bit (tested), so the image does
+/// not depend on which ran.
+pub trait RunTests: Copy {
+    /// [`open_rows`].
+    fn open_rows(self, key: f64, saturation: &Run) -> u32;
+    /// [`run_max`].
+    fn run_max(self, saturation: &Run) -> f64;
+    /// [`near_rows`].
+    fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32;
+}
+
+/// The baseline run tests (SSE2 on x86-64, plain Rust elsewhere).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BaselineTests;
+
+impl RunTests for BaselineTests {
+    #[inline(always)]
+    fn open_rows(self, key: f64, saturation: &Run) -> u32 {
+        open_rows(key, saturation)
+    }
+    #[inline(always)]
+    fn run_max(self, saturation: &Run) -> f64 {
+        run_max(saturation)
+    }
+    #[inline(always)]
+    fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
+        near_rows(a, b, d2, r2, cos_g, sin_g)
+    }
+}
+
+/// The AVX run tests: four rows per instruction. Only [`AvxTests::detect`]
+/// makes one, after finding AVX on this CPU, so holding one proves the
+/// CPU can run them. They are inlined where the caller is built with AVX
+/// (the x86-64-v3 build of the fast renderer); elsewhere each is a call.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug)]
+pub struct AvxTests(());
+
+#[cfg(target_arch = "x86_64")]
+impl AvxTests {
+    /// The AVX tests, if this CPU has AVX.
+    pub fn detect() -> Option<Self> {
+        std::is_x86_feature_detected!("avx").then_some(AvxTests(()))
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl RunTests for AvxTests {
+    #[inline(always)]
+    fn open_rows(self, key: f64, saturation: &Run) -> u32 {
+        // SAFETY: an `AvxTests` exists only once `detect` found AVX on
+        // this CPU, the functions' one requirement. No pointers involved.
+        unsafe { avx::open_rows(key, saturation) }
+    }
+    #[inline(always)]
+    fn run_max(self, saturation: &Run) -> f64 {
+        // SAFETY: as in `open_rows`.
+        unsafe { avx::run_max(saturation) }
+    }
+    #[inline(always)]
+    fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
+        // SAFETY: as in `open_rows`.
+        unsafe { avx::near_rows(a, b, d2, r2, cos_g, sin_g) }
+    }
+}
+
+/// AVX forms of the run tests: rows in fours, `_mm256_set_pd` loads (no
+/// pointers); the same IEEE operations as the plain forms. Safe inside;
+/// only calling them needs AVX present.
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use super::Run;
+    use std::arch::x86_64::*;
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn quad(v: &Run, k: usize) -> __m256d {
+        _mm256_set_pd(v[k + 3], v[k + 2], v[k + 1], v[k])
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    pub fn open_rows(key: f64, saturation: &Run) -> u32 {
+        let key = _mm256_set1_pd(key);
+        let mut bits = 0;
+        for k in (0..saturation.len()).step_by(4) {
+            // `key <= sat`, false on NaN (ordered, quiet), as the plain `<=`.
+            let open = _mm256_cmp_pd::<_CMP_LE_OQ>(key, quad(saturation, k));
+            bits |= (_mm256_movemask_pd(open) as u32) << k;
+        }
+        bits
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    pub fn run_max(saturation: &Run) -> f64 {
+        let mut m = _mm256_set1_pd(f64::NEG_INFINITY);
+        for k in (0..saturation.len()).step_by(4) {
+            m = _mm256_max_pd(quad(saturation, k), m);
+        }
+        // Fold the four lanes: high half onto low, then the pair.
+        let m2 = _mm_max_pd(_mm256_castpd256_pd128(m), _mm256_extractf128_pd::<1>(m));
+        let hi = _mm_unpackhi_pd(m2, m2);
+        _mm_cvtsd_f64(_mm_max_sd(m2, hi))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
+        let (a, b, d2, r2) = (
+            _mm256_set1_pd(a),
+            _mm256_set1_pd(b),
+            _mm256_set1_pd(d2),
+            _mm256_set1_pd(r2),
+        );
+        let mut bits = 0;
+        for k in (0..cos_g.len()).step_by(4) {
+            let e = _mm256_sub_pd(
+                _mm256_mul_pd(a, quad(sin_g, k)),
+                _mm256_mul_pd(b, quad(cos_g, k)),
+            );
+            let h2 = _mm256_add_pd(d2, _mm256_mul_pd(e, e));
+            // `h2 < r2`, false on NaN, as the plain `<`.
+            bits |= (_mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(h2, r2)) as u32) << k;
+        }
+        bits
+    }
 }
 
 /// One rendered sphere seen in one column's slice: what the hit arithmetic
@@ -415,6 +547,18 @@ mod tests {
                 near_rows(a, b, d2, r2, &cos_g, &sin_g),
                 portable::near_rows(a, b, d2, r2, &cos_g, &sin_g)
             );
+            #[cfg(target_arch = "x86_64")]
+            if let Some(avx) = AvxTests::detect() {
+                assert_eq!(avx.open_rows(key, &sat), portable::open_rows(key, &sat));
+                assert_eq!(
+                    avx.run_max(&sat).to_bits(),
+                    portable::run_max(&sat).to_bits()
+                );
+                assert_eq!(
+                    avx.near_rows(a, b, d2, r2, &cos_g, &sin_g),
+                    portable::near_rows(a, b, d2, r2, &cos_g, &sin_g)
+                );
+            }
         }
         // Spot values.
         let sat = [
