@@ -132,7 +132,10 @@ struct BandPixels<'a, L: RunTests> {
     touched: &'a mut [u64],
     stride: usize,
     words: usize,
-    min_t: f64,
+    /// The product of `T'` at which a list saturates and is cut: the early
+    /// exit's `min_t` with occlusion on, else −1, which no product of
+    /// transmittances (≥ 0) reaches, so lists are only collected.
+    cut_below: f64,
     occlusion: bool,
 }
 
@@ -143,26 +146,29 @@ impl<L: RunTests> BandPixels<'_, L> {
         &self.saturation[cl * self.stride..(cl + 1) * self.stride]
     }
 
-    /// Adds a hit to pixel (cl, j). Until the pixel saturates its list is
-    /// kept unsorted, with the product of all its `T'` (order does not
-    /// matter for whether it can saturate); once that product reaches
-    /// `min_t` the list is sorted, cut after the hit at which the sorted
-    /// prefix product first reaches `min_t` (exactly the product compositing
-    /// will form, in the same order), and from then on kept sorted.
+    /// Adds a hit to pixel (cl, j), unless it enters behind the pixel's
+    /// saturation depth. Until the pixel saturates its list is kept
+    /// unsorted, with the product of all its `T'` (order does not matter
+    /// for whether it can saturate); once that product reaches
+    /// `cut_below` the list is sorted, cut after the hit at which the
+    /// sorted prefix product first reaches it (exactly the product
+    /// compositing will form, in the same order), and from then on kept
+    /// sorted.
     #[inline(always)]
     fn insert(&mut self, cl: usize, j: usize, hit: Hit) {
         let px = cl * self.stride + j;
+        let saturation = self.saturation[px];
+        // Nothing entering behind the saturation depth can be composited.
+        if hit.entry > saturation {
+            return;
+        }
         let list = &mut self.hits[px];
         // Mark the pixel on its first hit only (a list never empties before
         // the flush: a cut keeps the saturating hit).
         if list.is_empty() {
             self.touched[cl * self.words + j / 64] |= 1 << (j % 64);
         }
-        if !self.occlusion || self.min_t <= 0.0 {
-            list.push(hit);
-            return;
-        }
-        if self.saturation[px] != f64::INFINITY {
+        if saturation != f64::INFINITY {
             // Saturated lists are sorted and end at their saturating hit.
             // One pass: the hit's place (after every hit before it,
             // counted without an early exit) and the product of the hits
@@ -179,11 +185,11 @@ impl<L: RunTests> BandPixels<'_, L> {
             // The new saturating hit: this one, or one of those behind it
             // (the old last one at the latest, as Π only fell).
             let mut keep = at;
-            while t > self.min_t && keep < list.len() {
+            while t > self.cut_below && keep < list.len() {
                 t *= list[keep].transmittance;
                 keep += 1;
             }
-            if t <= self.min_t {
+            if t <= self.cut_below {
                 list.truncate(keep);
                 list.insert(at, hit);
                 self.saturation[px] = list[keep].entry;
@@ -199,7 +205,7 @@ impl<L: RunTests> BandPixels<'_, L> {
         }
         list.push(hit);
         self.product[px] *= hit.transmittance;
-        if self.product[px] > self.min_t {
+        if self.product[px] > self.cut_below {
             return;
         }
         // Saturated now: sort, then cut after the hit at which the sorted
@@ -209,7 +215,7 @@ impl<L: RunTests> BandPixels<'_, L> {
         let mut above = 0;
         for h in list.iter() {
             t *= h.transmittance;
-            above += (t > self.min_t) as usize;
+            above += (t > self.cut_below) as usize;
         }
         if above == list.len() {
             // Rounding in another order kept it just above: not saturated.
@@ -459,7 +465,13 @@ fn render_band_body<L: RunTests>(
         touched: &mut scratch.touched,
         stride,
         words,
-        min_t,
+        // Lists are cut at the early exit only with occlusion on; otherwise
+        // a threshold no product of transmittances (≥ 0) reaches.
+        cut_below: if opts.occlusion && min_t > 0.0 {
+            min_t
+        } else {
+            -1.0
+        },
         occlusion: opts.occlusion,
     };
     let queue = &mut scratch.queue;
@@ -899,15 +911,13 @@ impl LeafLanes {
         stats: &mut RenderStats,
     ) {
         stats.hits_computed += 1;
-        if entry <= px.saturation_column(cl)[row] {
-            let hit = Hit {
-                entry,
-                order: self.order,
-                transmittance,
-                cos_sun,
-            };
-            px.insert(cl, row, hit);
-        }
+        let hit = Hit {
+            entry,
+            order: self.order,
+            transmittance,
+            cos_sun,
+        };
+        px.insert(cl, row, hit);
     }
 }
 
