@@ -146,6 +146,12 @@ fn spin_sin_cos(h: u64) -> (f64, f64) {
     (s01 * c2 + c01 * s2, c01 * c2 - s01 * s2)
 }
 
+/// Memory the offsets of a whole static tree may take to be kept
+/// ([`CloudGenerator::new`]): 16 MiB holds a level-8 tree (97,656 parents,
+/// 11.7 MB); level 9 (59 MB) and deeper are generated as they are met, so
+/// the level-10 scene keeps its 56 MiB peak.
+pub const OFFSET_CACHE_BUDGET: usize = 16 << 20;
+
 /// Precomputed per-cloud constants for generating children quickly.
 #[derive(Clone, Debug)]
 pub struct CloudGenerator {
@@ -156,20 +162,52 @@ pub struct CloudGenerator {
     horizon_sin: f64,
     down_scale: f64,
     offset_scale: f64,
+    /// For a static cloud (`evolution` 0) whose tree fits the budget: the
+    /// children's world offsets of every parent, by parent index (indices
+    /// are dense, level by level), exactly what [`Self::child_offsets`]
+    /// gives; shared by clones.
+    offsets: Option<std::sync::Arc<[[DVec3; 5]]>>,
 }
 
 impl CloudGenerator {
-    /// Prepares the constants of `spec`.
+    /// Prepares the constants of `spec`, and for a static cloud whose tree
+    /// of offsets fits [`OFFSET_CACHE_BUDGET`], the offsets themselves
+    /// (table1, level 8: instructions per frame −4%; both renderers).
     pub fn new(spec: CloudSpec) -> Self {
         let (hs, hc) = HORIZON_ELEVATION_DEG.to_radians().sin_cos();
-        CloudGenerator {
+        let mut g = CloudGenerator {
             tan_jitter: spec.jitter_deg.to_radians().tan(),
             horizon_cos: hc,
             horizon_sin: hs,
             down_scale: 1.0 - spec.flatten,
             offset_scale: 1.0 - spec.child_scale,
             spec,
+            offsets: None,
+        };
+        // Parents: every node above level K, (5^K − 1) / 4 of them.
+        let parents = (BRANCHING.pow(g.spec.levels) - 1) / (BRANCHING - 1);
+        let bytes = parents as usize * std::mem::size_of::<[DVec3; 5]>();
+        if g.spec.evolution == 0.0 && bytes <= OFFSET_CACHE_BUDGET {
+            let mut offsets = Vec::with_capacity(parents as usize);
+            // Level by level, radii as `children_with` forms them (each
+            // the parent's times the scale), so the offsets are the same.
+            let (mut first, mut count, mut r) = (0u64, 1u64, g.spec.radius);
+            for level in 0..g.spec.levels {
+                for index in first..first + count {
+                    offsets.push(g.child_offsets(index, level, r, 0.0));
+                }
+                first += count;
+                count *= BRANCHING;
+                r *= g.spec.child_scale;
+            }
+            g.offsets = Some(offsets.into());
         }
+        g
+    }
+
+    /// Whether the tree's offsets are kept (see [`Self::new`]).
+    pub fn caches_offsets(&self) -> bool {
+        self.offsets.is_some()
     }
 
     /// The base sphere at time `t` (it drifts with the wind), world.
@@ -262,7 +300,11 @@ impl CloudGenerator {
         t: f64,
         rotate: impl Fn(DVec3) -> DVec3,
     ) -> [Sphere; 5] {
-        let offs = self.child_offsets(parent.index, parent.level, parent.radius, t);
+        // A static cloud's offsets do not depend on t.
+        let offs = match self.offsets.as_deref() {
+            Some(kept) if (parent.index as usize) < kept.len() => kept[parent.index as usize],
+            _ => self.child_offsets(parent.index, parent.level, parent.radius, t),
+        };
         let r = parent.radius * self.spec.child_scale;
         let mut out = [*parent; 5];
         for (j, (slot, off)) in out.iter_mut().zip(offs).enumerate() {
@@ -315,6 +357,54 @@ mod tests {
             wind: DVec3::ZERO,
             evolution: 0.0,
         }
+    }
+
+    /// A static cloud's kept offsets give every parent's children bit for
+    /// bit as generating them does (and at any time: the wind moves the
+    /// whole tree); a turning cloud, or one too big, keeps none.
+    #[test]
+    fn kept_offsets_are_the_generated_ones() {
+        let spec = CloudSpec {
+            levels: 6,
+            wind: DVec3::new(3.0, 0.0, -1.0),
+            ..spec()
+        };
+        let kept = CloudGenerator::new(spec.clone());
+        assert!(kept.caches_offsets());
+        let made = CloudGenerator {
+            offsets: None,
+            ..kept.clone()
+        };
+        let mut parents = 0;
+        for t in [0.0, 7.5] {
+            let mut stack = vec![kept.root(t)];
+            while let Some(s) = stack.pop() {
+                if s.level == spec.levels {
+                    continue;
+                }
+                parents += 1;
+                let (a, b) = (
+                    kept.children_with(&s, t, |v| v),
+                    made.children_with(&s, t, |v| v),
+                );
+                for (x, y) in a.iter().zip(&b) {
+                    assert_eq!(x.index, y.index);
+                    assert_eq!(x.radius.to_bits(), y.radius.to_bits());
+                    assert_eq!(
+                        x.center.to_array().map(f64::to_bits),
+                        y.center.to_array().map(f64::to_bits)
+                    );
+                }
+                stack.extend(a);
+            }
+        }
+        assert_eq!(parents, 2 * (5u64.pow(6) - 1) / 4);
+        assert!(!CloudGenerator::new(CloudSpec {
+            evolution: 0.3,
+            ..spec.clone()
+        })
+        .caches_offsets());
+        assert!(!CloudGenerator::new(CloudSpec { levels: 9, ..spec }).caches_offsets());
     }
 
     #[test]
