@@ -168,8 +168,9 @@ pub struct CloudGenerator {
     /// the parents of the top levels that fit the budget, by parent index
     /// (indices are dense, level by level), exactly what
     /// [`Self::child_offsets`] gives (its offsets are f32 values); shared
-    /// by clones.
-    offsets: Option<std::sync::Arc<[[glam::Vec3; 5]]>>,
+    /// by clones (an `Arc<Vec>`: made into an `Arc<[_]>` it would be
+    /// copied, and the freed first copy stayed resident, +5.9 MB peak).
+    offsets: Option<std::sync::Arc<Vec<[glam::Vec3; 5]>>>,
 }
 
 impl CloudGenerator {
@@ -207,7 +208,7 @@ impl CloudGenerator {
                 count *= BRANCHING;
                 r *= g.spec.child_scale;
             }
-            g.offsets = Some(offsets.into());
+            g.offsets = Some(std::sync::Arc::new(offsets));
         }
         g
     }
