@@ -87,3 +87,59 @@ fn bench_rejects_zero_runs() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--runs"), "{stderr}");
 }
+
+/// `--isa baseline` measures the baseline build of the hot loops, says so
+/// in the table's first line and in every JSON row, and finds the same
+/// work as the build the CPU allows.
+#[test]
+fn bench_isa_choice_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rows = Vec::new();
+    for isa in ["baseline", "detect"] {
+        let json = dir.path().join(format!("{isa}.json"));
+        let out = Command::new(env!("CARGO_BIN_EXE_cloudslice"))
+            .args(["bench", "configs/table1.yaml", "--set", "image.width=64"])
+            .args([
+                "--set",
+                "image.height=48",
+                "--levels",
+                "3",
+                "--threads",
+                "1",
+            ])
+            .args([
+                "--runs",
+                "1",
+                "--algorithms",
+                "fast",
+                "--isa",
+                isa,
+                "--json",
+            ])
+            .arg(&json)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let built = if isa == "baseline" || !cloudslice::cpu::has_x86_64_v3() {
+            "baseline"
+        } else {
+            "x86-64-v3"
+        };
+        assert!(
+            stdout.starts_with(&format!("hot loops: {built} build")),
+            "{stdout}"
+        );
+        let row: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(row[0]["isa"], built);
+        rows.push(row[0].clone());
+    }
+    for key in ["hits_computed", "hits_composited", "spheres_tested"] {
+        assert_eq!(rows[0][key], rows[1][key], "{key}");
+    }
+}
