@@ -59,8 +59,9 @@ use std::sync::Mutex;
 pub struct FastOptions {
     /// Columns per band (the parallel unit and the unit of tree descent).
     /// 32 by measurement (table1, level 8, instructions per frame: 16 → 32
-    /// −2.5%, 48 −3.6%); wider bands share more of the descent but leave
-    /// fewer units to balance across threads (25 at 800 px).
+    /// −2.5%, 48 −3.6%, 64 −5%); wider bands share more of the descent but
+    /// leave fewer units to balance across threads (25 at 800 px): 64 was
+    /// 5% slower on two threads in interleaved wall-time runs (13 bands).
     pub band_width: u32,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
