@@ -946,6 +946,9 @@ fn deser_error(e: &serde_norway::Error, tree: &Value) -> ConfigError {
 
 // --- validation -------------------------------------------------------------
 
+/// Most pixels a frame may have ([`Config::validate`]): 8192 × 8192.
+pub const MAX_PIXELS: u64 = 1 << 26;
+
 /// Collects the first rule violation while walking the config.
 struct Check(Option<ConfigError>);
 
@@ -1052,6 +1055,22 @@ impl Config {
         let mut c = Check(None);
         c.int("image.width", self.image.width, 1, 16384);
         c.int("image.height", self.image.height, 1, 16384);
+        // Both sides may reach 16384, not both at once: a frame holds about
+        // 60 bytes a pixel (frame buffer, ray tables, slice directions), so
+        // 16384² would be 16 GB before any rendering.
+        let pixels = self.image.width as u64 * self.image.height as u64;
+        if pixels > MAX_PIXELS {
+            c.fail(
+                "image.height",
+                format!(
+                    "{} (image.width {} × image.height {} = {pixels} pixels)",
+                    self.image.height, self.image.width, self.image.height
+                ),
+                format!(
+                    "allowed image.width × image.height up to {MAX_PIXELS} pixels (8192 × 8192)"
+                ),
+            );
+        }
 
         let cam = &self.camera;
         let (max, allowed) = match cam.projection {
@@ -1493,6 +1512,26 @@ mod tests {
     fn syntax_error_has_line_and_column() {
         let e = err("cloud:\n  radius: [1, 2\nimage: {\n", &[]);
         has(&e, &["YAML syntax error in test.yaml at line", "column"]);
+    }
+
+    /// Each side within its range, but not both at their largest.
+    #[test]
+    fn too_many_pixels_names_both_sides() {
+        let text = "cloud:\n  radius: 10\n";
+        let e = err(text, &["image.width=16384", "image.height=8193"]);
+        has(
+            &e,
+            &[
+                "image.height = 8193 (image.width 16384 × image.height 8193 = 134234112 pixels)",
+                "up to 67108864 pixels (8192 × 8192)",
+            ],
+        );
+        let cfg = parse(
+            text,
+            "test.yaml",
+            &["image.width=8192".into(), "image.height=8192".into()],
+        );
+        assert!(cfg.is_ok(), "8192 × 8192 is allowed");
     }
 
     #[test]
