@@ -146,8 +146,9 @@ fn spin_sin_cos(h: u64) -> (f64, f64) {
     (s01 * c2 + c01 * s2, c01 * c2 - s01 * s2)
 }
 
-/// Memory the kept child offsets of a static cloud may take
-/// ([`CloudGenerator::new`]): 8 MiB holds the top 8 levels' parents
+/// Memory the kept child offsets of a scene's static clouds may take
+/// ([`CloudGenerator::with_offset_budget`]; a scene shares it equally
+/// among its clouds): 8 MiB holds the top 8 levels' parents
 /// (97,656 of them, 60 bytes each: 5.9 MB), so a level-8 tree is kept
 /// whole and a deeper one down to level 8 (level-10 table1 peak 56 → 62
 /// MiB), the rest generated as it is met. Table1, instructions per frame:
@@ -174,10 +175,15 @@ pub struct CloudGenerator {
 }
 
 impl CloudGenerator {
-    /// Prepares the constants of `spec`, and for a static cloud the child
-    /// offsets of as many top levels as fit [`OFFSET_CACHE_BUDGET`] (both
-    /// renderers read them).
+    /// [`Self::with_offset_budget`] with the whole [`OFFSET_CACHE_BUDGET`].
     pub fn new(spec: CloudSpec) -> Self {
+        Self::with_offset_budget(spec, OFFSET_CACHE_BUDGET)
+    }
+
+    /// Prepares the constants of `spec`, and for a static cloud the child
+    /// offsets of as many top levels as fit `budget` bytes (both renderers
+    /// read them).
+    pub fn with_offset_budget(spec: CloudSpec, budget: usize) -> Self {
         let (hs, hc) = HORIZON_ELEVATION_DEG.to_radians().sin_cos();
         let mut g = CloudGenerator {
             tan_jitter: spec.jitter_deg.to_radians().tan(),
@@ -191,9 +197,7 @@ impl CloudGenerator {
         // Parents of the top k levels: (5^k − 1) / 4 nodes; the most
         // levels that fit.
         let parents = |k: u32| (BRANCHING.pow(k) - 1) / (BRANCHING - 1);
-        let fits = |k: u32| {
-            parents(k) as usize * std::mem::size_of::<[glam::Vec3; 5]>() <= OFFSET_CACHE_BUDGET
-        };
+        let fits = |k: u32| parents(k) as usize * std::mem::size_of::<[glam::Vec3; 5]>() <= budget;
         let kept_levels = (0..=g.spec.levels).rev().find(|&k| fits(k)).unwrap_or(0);
         if g.spec.evolution == 0.0 && kept_levels > 0 {
             let mut offsets = Vec::with_capacity(parents(kept_levels) as usize);
@@ -375,7 +379,7 @@ mod tests {
     /// A static cloud's kept offsets give every parent's children bit for
     /// bit as generating them does (and at any time: the wind moves the
     /// whole tree); a turning cloud keeps none, a level-10 one its top 8
-    /// levels' parents.
+    /// levels' parents, or 7 on a third of the budget.
     #[test]
     fn kept_offsets_are_the_generated_ones() {
         let spec = CloudSpec {
@@ -418,8 +422,20 @@ mod tests {
             ..spec.clone()
         })
         .caches_offsets());
-        let deep = CloudGenerator::new(CloudSpec { levels: 10, ..spec });
+        let deep = CloudGenerator::new(CloudSpec {
+            levels: 10,
+            ..spec.clone()
+        });
         assert_eq!(deep.offsets.map(|o| o.len()), Some((5usize.pow(8) - 1) / 4));
+        // A third of the budget (three clouds in a scene) keeps 7 levels.
+        let shared = CloudGenerator::with_offset_budget(
+            CloudSpec { levels: 10, ..spec },
+            OFFSET_CACHE_BUDGET / 3,
+        );
+        assert_eq!(
+            shared.offsets.map(|o| o.len()),
+            Some((5usize.pow(7) - 1) / 4)
+        );
     }
 
     #[test]

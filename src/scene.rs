@@ -108,9 +108,14 @@ impl Scene {
         shading: Shading,
         options: RenderOptions,
     ) -> Self {
+        // The kept offsets' budget is the scene's, shared by its clouds.
+        let budget = crate::model::OFFSET_CACHE_BUDGET / clouds.len().max(1);
         Scene {
             projection,
-            clouds: clouds.into_iter().map(CloudGenerator::new).collect(),
+            clouds: clouds
+                .into_iter()
+                .map(|spec| CloudGenerator::with_offset_budget(spec, budget))
+                .collect(),
             shading,
             options,
         }
