@@ -65,7 +65,7 @@ pub struct FastOptions {
     pub band_width: u32,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
-    /// Which build of the band renderer runs ([`render_band`]).
+    /// Which build of the band renderer runs ([`Isa`]).
     pub isa: Isa,
 }
 
