@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Interleaved wall-time A/B of two cloudslice binaries on the real-time
+# scenes (BENCHMARKS.md "Session 4"): per scene, ROUNDS rounds of (A, B),
+# each `bench --runs 5` (median of 5 after a warm-up); prints each binary's
+# median of its round medians, B/A, and every round. On this shared host
+# single runs swing ±20% within minutes, so only interleaved runs compare
+# binaries; a binary against itself reads 0.86–1.12 when the host is busy.
+#
+#   scripts/ab.sh A B [ROUNDS] [SCENE...]
+#   scenes: l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t (default: all)
+#
+# To compare a build option of one binary, wrap it, e.g.
+#   printf '#!/bin/sh\nexec %s "$@" --isa baseline\n' "$PWD/target/release/cloudslice" > /tmp/base
+set -euo pipefail
+cd "$(dirname "$0")/.."
+A=$1; B=$2; N=${3:-5}; shift 2; [ $# -gt 0 ] && shift
+scenes=("$@"); [ ${#scenes[@]} -eq 0 ] && scenes=(l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t)
+run() { "$1" bench configs/table1.yaml --algorithms fast --runs 5 "${@:2}" 2>/dev/null | awk '$1 ~ /^[0-9]+$/ {print $6}'; }
+med() { printf '%s\n' "$@" | sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
+for name in "${scenes[@]}"; do
+  case $name in
+    l6_2t) args=(--levels 6 --threads 2);;
+    l8_2t) args=(--levels 8 --threads 2);;
+    l8_1t) args=(--levels 8 --threads 1);;
+    l10_2t) args=(--levels 10 --threads 2);;
+    lod_2t) args=(--levels 10 --threads 2 --set render.lod_pixel_fraction=8);;
+    hd_2t) args=(--levels 8 --threads 2 --set image.width=1920 --set image.height=1080);;
+    *) echo "unknown scene $name" >&2; exit 2;;
+  esac
+  ta=(); tb=()
+  for _ in $(seq "$N"); do ta+=("$(run "$A" "${args[@]}")"); tb+=("$(run "$B" "${args[@]}")"); done
+  ma=$(med "${ta[@]}"); mb=$(med "${tb[@]}")
+  echo "$name A=$ma B=$mb B/A=$(awk -v a="$ma" -v b="$mb" 'BEGIN {printf "%.3f", b / a}')  A:${ta[*]} B:${tb[*]}"
+done
