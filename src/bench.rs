@@ -167,11 +167,12 @@ fn measure(
     let cfg = &case.config;
     cfg.validate().context("bench config")?;
     let scene = cfg.scene();
-    let renderer = Renderer::new(case.algorithm, case.threads)?.with_fast_options(FastOptions {
-        band_width: cfg.render.band_width,
-        occlusion: case.occlusion,
-        isa,
-    });
+    let renderer = Renderer::new(case.algorithm, case.threads)?
+        .with_fast_options(FastOptions {
+            band_width: cfg.render.band_width,
+            occlusion: case.occlusion,
+        })
+        .with_isa(isa);
     reset_peak_rss();
     let frame = scene.frame(cfg.camera_pose(), 0.0);
     // One buffer for all runs, as a real-time loop renders (issue 4: frame

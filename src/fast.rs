@@ -65,8 +65,6 @@ pub struct FastOptions {
     pub band_width: u32,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
-    /// Which build of the band renderer runs ([`Isa`]).
-    pub isa: Isa,
 }
 
 impl Default for FastOptions {
@@ -74,7 +72,6 @@ impl Default for FastOptions {
         FastOptions {
             band_width: 32,
             occlusion: true,
-            isa: Isa::Detect,
         }
     }
 }
@@ -257,7 +254,8 @@ fn entry_bound(s: &Sphere) -> f64 {
 }
 
 /// Renders one frame with the fast algorithm on the current rayon pool into
-/// `fb`, which is reshaped to the image size; every pixel is overwritten.
+/// `fb`, which is reshaped to the image size; every pixel is overwritten,
+/// by the build of the hot loops `isa` allows ([`Isa`]).
 /// `schedule` carries band costs from the last frame (see
 /// [`BandSchedule`]). Reusing one buffer from frame to frame spares the 20 bytes per pixel of
 /// fresh pages (at 800×600, allocation and page faults cost about as much
@@ -265,6 +263,7 @@ fn entry_bound(s: &Sphere) -> f64 {
 pub fn render_into(
     frame: &FrameSetup,
     opts: FastOptions,
+    isa: Isa,
     fb: &mut FrameBuffer,
     schedule: &mut BandSchedule,
 ) -> RenderStats {
@@ -320,6 +319,7 @@ pub fn render_into(
                         render_band(
                             frame,
                             opts,
+                            isa,
                             first,
                             columns,
                             &mut target,
@@ -359,23 +359,30 @@ impl BandSchedule {
 /// [`render_into`] a new frame buffer.
 pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStats) {
     let mut fb = FrameBuffer::new(0, 0);
-    let stats = render_into(frame, opts, &mut fb, &mut BandSchedule::default());
+    let stats = render_into(
+        frame,
+        opts,
+        Isa::Detect,
+        &mut fb,
+        &mut BandSchedule::default(),
+    );
     (fb, stats)
 }
 
 /// Renders columns `first .. first + columns`: [`render_band_body`] built
 /// for x86-64-v3 (AVX2, FMA, BMI1/2, LZCNT) when the CPU has it and
-/// `opts.isa` allows, else for the baseline.
+/// `isa` allows, else for the baseline.
 fn render_band(
     frame: &FrameSetup,
     opts: FastOptions,
+    isa: Isa,
     first: u32,
     columns: u32,
     target: &mut BandTarget,
     scratch: &mut BandScratch,
 ) -> RenderStats {
     #[cfg(target_arch = "x86_64")]
-    if let (true, Some(avx)) = (opts.isa.wide(), lanes::AvxTests::detect()) {
+    if let (true, Some(avx)) = (isa.wide(), lanes::AvxTests::detect()) {
         // SAFETY: `render_band_v3` only differs from the baseline in the
         // instructions it may use, and `Isa::wide` has just checked at
         // run time that this CPU has every feature it is compiled for.

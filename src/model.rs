@@ -217,7 +217,8 @@ impl CloudGenerator {
         g
     }
 
-    /// Whether the tree's offsets are kept (see [`Self::new`]).
+    /// Whether any of the tree's offsets are kept (see
+    /// [`Self::with_offset_budget`]).
     pub fn caches_offsets(&self) -> bool {
         self.offsets.is_some()
     }

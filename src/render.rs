@@ -25,8 +25,9 @@ pub enum RenderError {
 #[derive(Clone)]
 pub struct Renderer {
     algorithm: Algorithm,
-    /// Fast tuning; its `isa` is the classic renderer's too.
     fast: FastOptions,
+    /// The build of both algorithms' hot loops.
+    isa: Isa,
     pool: Arc<rayon::ThreadPool>,
     /// Band costs of the last fast frame. A clone rendering at the same
     /// time finds it locked and schedules without history (no waiting).
@@ -44,6 +45,7 @@ impl Renderer {
         Ok(Renderer {
             algorithm,
             fast: FastOptions::default(),
+            isa: Isa::Detect,
             pool: Arc::new(pool),
             schedule: Arc::default(),
         })
@@ -58,13 +60,13 @@ impl Renderer {
     /// The same renderer running another build of both algorithms' hot
     /// loops (image unchanged; [`Isa`]).
     pub fn with_isa(mut self, isa: Isa) -> Self {
-        self.fast.isa = isa;
+        self.isa = isa;
         self
     }
 
     /// The build of the hot loops this renderer runs, both algorithms.
     pub fn isa(&self) -> Isa {
-        self.fast.isa
+        self.isa
     }
 
     /// The algorithm.
@@ -90,12 +92,18 @@ impl Renderer {
     pub fn render_into(&self, frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
         self.pool.install(|| match self.algorithm {
             Algorithm::Fast => match self.schedule.try_lock() {
-                Ok(mut schedule) => crate::fast::render_into(frame, self.fast, fb, &mut schedule),
-                Err(_) => {
-                    crate::fast::render_into(frame, self.fast, fb, &mut BandSchedule::default())
+                Ok(mut schedule) => {
+                    crate::fast::render_into(frame, self.fast, self.isa, fb, &mut schedule)
                 }
+                Err(_) => crate::fast::render_into(
+                    frame,
+                    self.fast,
+                    self.isa,
+                    fb,
+                    &mut BandSchedule::default(),
+                ),
             },
-            Algorithm::Classic => crate::classic::render_into(frame, self.fast.isa, fb),
+            Algorithm::Classic => crate::classic::render_into(frame, self.isa, fb),
         })
     }
 }

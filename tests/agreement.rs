@@ -259,7 +259,6 @@ fn occlusion_is_exact() {
                 .with_fast_options(FastOptions {
                     band_width,
                     occlusion,
-                    ..FastOptions::default()
                 });
             let (fb, stats) = r.render(&frame);
             images.push((fb, stats));
@@ -328,7 +327,6 @@ fn band_schedule_never_changes_the_image() {
         .with_fast_options(FastOptions {
             band_width: 8,
             occlusion: true,
-            ..FastOptions::default()
         });
     let (first, _) = r.render(&frame);
     let (again, _) = r.render(&frame);
