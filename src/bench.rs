@@ -120,6 +120,37 @@ pub struct Measurement {
     pub mean_abs_delta_alpha: Option<f64>,
     /// LOD rows: 99th percentile of |ΔA| against the exact image.
     pub p99_abs_delta_alpha: Option<f64>,
+    /// The host's speed just before the measurement, G additions/s
+    /// ([`speed_probe`]):
+    /// times are comparable only between runs whose probes agree.
+    pub speed_probe: f64,
+}
+
+/// Steps of one [`speed_probe`] chain.
+const PROBE_STEPS: u64 = 20_000_000;
+
+/// How fast this thread runs now: the best of three timed chains of
+/// dependent f64 additions, in billions of additions a second. Each step
+/// waits for the last and IEEE addition may not be reassociated, so no
+/// out-of-order, vector or compiler trick shortens the chain: its rate is
+/// the core's clock over the adder's latency (2 to 4 cycles). It measures
+/// the host, not cloudslice: on this shared machine a busy neighbour or
+/// a lowered clock reads lower and the same binary is slower in proportion
+/// (BENCHMARKS.md gives the quiet reading), so the bench prints it beside
+/// every row and a reader can tell a slow program from a slow machine.
+pub fn speed_probe() -> f64 {
+    let step = std::hint::black_box(1e-9f64);
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let started = Instant::now();
+        let mut x = std::hint::black_box(0.0f64);
+        for _ in 0..PROBE_STEPS {
+            x += step;
+        }
+        std::hint::black_box(x);
+        best = best.min(started.elapsed().as_secs_f64());
+    }
+    PROBE_STEPS as f64 / best / 1e9
 }
 
 /// Peak resident set size of this process since the last reset, MiB.
@@ -174,6 +205,7 @@ fn measure(
         })
         .with_isa(isa);
     reset_peak_rss();
+    let speed_probe = speed_probe();
     let frame = scene.frame(cfg.camera_pose(), 0.0);
     // One buffer for all runs, as a real-time loop renders (issue 4: frame
     // render only).
@@ -207,6 +239,7 @@ fn measure(
         aim_ms: case.aim_ms,
         mean_abs_delta_alpha: None,
         p99_abs_delta_alpha: None,
+        speed_probe,
     };
     Ok((m, fb))
 }
@@ -414,8 +447,8 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
 /// Prints the table1 preset in the shape of the seed's Table 1.
 fn print_table1(results: &[Measurement]) {
     println!(
-        "{:>5} {:>10} {:>3} {:>8} | {:>10} {:>10} {:>10} {:>8} | {:>10} {:>8} | {:>8} {:>12} {:>12} {:>8}",
-        "level", "spheres", "thr", "algo", "median ms", "min ms", "max ms", "speed-up", "paper ms", "paper x", "hits/px", "hits", "tested", "peak MiB"
+        "{:>5} {:>10} {:>3} {:>8} | {:>10} {:>10} {:>10} {:>8} | {:>10} {:>8} | {:>8} {:>12} {:>12} {:>8} | {:>5}",
+        "level", "spheres", "thr", "algo", "median ms", "min ms", "max ms", "speed-up", "paper ms", "paper x", "hits/px", "hits", "tested", "peak MiB", "probe"
     );
     for m in results {
         let paper = PAPER_TABLE1.iter().find(|p| p.0 == m.level);
@@ -435,7 +468,7 @@ fn print_table1(results: &[Measurement]) {
             None => ("-".to_string(), "-".to_string()),
         };
         println!(
-            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1}",
+            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1} | {:>5.2}",
             m.level,
             5u64.pow(m.level),
             m.threads,
@@ -449,7 +482,27 @@ fn print_table1(results: &[Measurement]) {
             m.hits_per_pixel,
             m.hits_computed,
             m.spheres_tested,
-            m.peak_rss_mib
+            m.peak_rss_mib,
+            m.speed_probe
+        );
+    }
+    print_probe_note(results);
+}
+
+/// Says what the clock probes read, and warns when they disagree: then the
+/// host changed speed between rows and their times do not compare.
+fn print_probe_note(results: &[Measurement]) {
+    let probes = results.iter().map(|m| m.speed_probe);
+    let lo = probes.clone().fold(f64::INFINITY, f64::min);
+    let hi = probes.fold(0.0, f64::max);
+    if results.is_empty() {
+        return;
+    }
+    println!("host speed probe: {lo:.2} to {hi:.2} G dependent additions/s before the rows (probe column)");
+    if lo < 0.9 * hi {
+        println!(
+            "warning: the host's speed changed by {:.0}% during the bench; compare rows only where the probes agree",
+            100.0 * (1.0 - lo / hi)
         );
     }
 }
@@ -457,7 +510,7 @@ fn print_table1(results: &[Measurement]) {
 /// Prints the realtime preset with must/aim beside each value.
 fn print_realtime(results: &[Measurement]) {
     println!(
-        "{:<28} {:>3} {:>10} {:>8} {:>8} {:>6} | {:>8} {:>11} {:>11} {:>11} {:>8} | {:>9} {:>9}",
+        "{:<28} {:>3} {:>10} {:>8} {:>8} {:>6} | {:>8} {:>11} {:>11} {:>11} {:>8} | {:>9} {:>9} | {:>5}",
         "scene",
         "thr",
         "median ms",
@@ -470,7 +523,8 @@ fn print_realtime(results: &[Measurement]) {
         "composited",
         "peak MiB",
         "mean|dA|",
-        "p99|dA|"
+        "p99|dA|",
+        "probe"
     );
     for m in results {
         let verdict = match (m.must_ms, m.aim_ms) {
@@ -488,7 +542,7 @@ fn print_realtime(results: &[Measurement]) {
                 .unwrap_or_else(|| "-".to_string())
         };
         println!(
-            "{:<28} {:>3} {:>10.2} {} | {:>8.2} {:>11} {:>11} {:>11} {:>8.1} | {:>9} {:>9}",
+            "{:<28} {:>3} {:>10.2} {} | {:>8.2} {:>11} {:>11} {:>11} {:>8.1} | {:>9} {:>9} | {:>5.2}",
             format!("{} {}", m.name, m.algorithm),
             m.threads,
             m.median_ms,
@@ -499,9 +553,11 @@ fn print_realtime(results: &[Measurement]) {
             m.hits_composited,
             m.peak_rss_mib,
             err(m.mean_abs_delta_alpha),
-            err(m.p99_abs_delta_alpha)
+            err(m.p99_abs_delta_alpha),
+            m.speed_probe
         );
     }
+    print_probe_note(results);
     // Memory target and the fast ÷ classic ratio.
     if let Some(m) = results
         .iter()
@@ -552,6 +608,15 @@ mod tests {
     fn median_of_odd_and_even() {
         assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    /// The probe times real work: a chain of 20 M dependent additions
+    /// cannot be folded away (a folded loop would read thousands), so it
+    /// reads a rate of a clock's size.
+    #[test]
+    fn clock_probe_reads_a_plausible_clock() {
+        let a = speed_probe();
+        assert!((0.01..10.0).contains(&a), "probe read {a} G additions/s");
     }
 
     #[test]

@@ -54,9 +54,15 @@ fn bench_prints_table_and_writes_json() {
         "hits_per_pixel",
         "spheres_tested",
         "peak_rss_mib",
+        "speed_probe",
     ] {
         assert!(rows.iter().all(|r| r.get(key).is_some()), "missing {key}");
     }
+    // The host's speed is read before every row and said in the table.
+    assert!(rows
+        .iter()
+        .all(|r| r["speed_probe"].as_f64().unwrap() > 0.0));
+    assert!(stdout.contains("host speed probe"), "{stdout}");
     for r in rows {
         assert_eq!(r["width"], 64);
         assert_eq!(r["runs"], 2);
