@@ -700,7 +700,7 @@ fn render_leaf<L: RunTests>(
     // chord test rejects the corners, a lane each); a taller one gets the
     // exact rows of its circle in each slice (seed step 4).
     let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
-    for (cl, slice) in slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
+    for (cl, slice) in (cl0..).zip(&slices[cl0..cl1 + 1]) {
         stats.spheres_tested += 1;
         // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
         let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
@@ -752,7 +752,7 @@ fn render_leaf_group<L: RunTests>(
     let group = &mut group[..leaves.len()];
     let j = rows.0 as usize;
     let wanted = (1u32 << (rows.1 - rows.0 + 1)) - 1;
-    for (cl, slice) in band.slices.iter().enumerate().take(cl1 + 1).skip(cl0) {
+    for (cl, slice) in (cl0..).zip(&band.slices[cl0..cl1 + 1]) {
         let i = band.first + cl as u32;
         let (cos_col, sin_col) = proj.column_lanes(i);
         let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
@@ -893,15 +893,15 @@ impl LeafLanes {
             let k1 = bits.trailing_zeros() as usize;
             bits &= bits - 1;
             let pair = lanes::hit_pair(&self.geo, [cos_g[k0], cos_g[k1]], [sin_g[k0], sin_g[k1]]);
-            for (lane, k) in [k0, k1].into_iter().enumerate() {
-                if pair.valid & (1 << lane) != 0 {
-                    let hit = (
-                        pair.entry[lane],
-                        pair.transmittance[lane],
-                        pair.cos_sun[lane],
-                    );
-                    self.store(px, cl, j + k, hit, stats);
-                }
+            // The two lanes written out (the two-element loop cost a loop
+            // counter and its branch per pair).
+            if pair.valid & 1 != 0 {
+                let hit = (pair.entry[0], pair.transmittance[0], pair.cos_sun[0]);
+                self.store(px, cl, j + k0, hit, stats);
+            }
+            if pair.valid & 2 != 0 {
+                let hit = (pair.entry[1], pair.transmittance[1], pair.cos_sun[1]);
+                self.store(px, cl, j + k1, hit, stats);
             }
         }
     }
@@ -949,15 +949,15 @@ fn covers_open_pixel<L: RunTests>(
     // often as not).
     if j1 - j0 < ROW_LANES {
         let in_rect = (1u32 << (j1 - j0 + 1)) - 1;
-        return (cl0..=cl1).any(|cl| {
+        return (cl0..cl1 + 1).any(|cl| {
             let at = cl * px.stride + j0;
             let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
             px.tests.open_rows(key, run) & in_rect != 0
         });
     }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
-    for cl in cl0..=cl1 {
-        for b in b0..=b1 {
+    for cl in cl0..cl1 + 1 {
+        for b in b0..b1 + 1 {
             let bound = &mut px.block_max[cl * px.blocks + b];
             if key > *bound {
                 continue;
