@@ -119,18 +119,25 @@ impl RunTests for AvxTests {
     }
 }
 
-/// AVX forms of the run tests: rows in fours, `_mm256_set_pd` loads (no
-/// pointers); the same IEEE operations as the plain forms. Safe inside;
+/// AVX forms of the run tests: rows in fours, one unaligned load each;
+/// the same IEEE operations as the plain forms. Safe inside;
 /// only calling them needs AVX present.
 #[cfg(target_arch = "x86_64")]
 mod avx {
     use super::Run;
     use std::arch::x86_64::*;
 
+    /// Rows `k .. k + 4` of a run in one unaligned load (`_mm256_set_pd`
+    /// of the four was sometimes compiled as five shuffles and blends).
     #[inline]
     #[target_feature(enable = "avx")]
     fn quad(v: &Run, k: usize) -> __m256d {
-        _mm256_set_pd(v[k + 3], v[k + 2], v[k + 1], v[k])
+        let four: &[f64; 4] = v[k..k + 4].try_into().unwrap();
+        // SAFETY: `four` is a live reference to 4 contiguous f64, so the
+        // 32 bytes read are in bounds and initialised; `loadu` has no
+        // alignment requirement; AVX is enabled for this function. The
+        // lane tests against the plain forms cover every use.
+        unsafe { _mm256_loadu_pd(four.as_ptr()) }
     }
 
     #[inline]
@@ -304,8 +311,8 @@ mod portable {
 }
 
 /// SSE2 forms: rows in pairs, `_mm_set_pd` loads and lane extracts (no
-/// pointers). The functions are safe inside; only calling them needs SSE2
-/// present.
+/// pointers; LLVM makes each adjacent pair one load). The functions are
+/// safe inside; only calling them needs SSE2 present.
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 mod sse2 {
     use super::{HitPair, Run, SliceSphere};
