@@ -2,7 +2,8 @@
 # Interleaved wall-time A/B of two cloudslice binaries on the real-time
 # scenes (BENCHMARKS.md "Session 4"): per scene, ROUNDS rounds of (A, B),
 # each `bench --runs 5` (median of 5 after a warm-up); prints each binary's
-# median of its round medians, B/A, and every round as ms@probe (the
+# median of its round medians, B/A, the median of the rounds' own B/A
+# (robust to the host drifting during the run), and every round as ms@probe (the
 # bench's host speed probe just before it, G additions/s). On this shared host
 # single runs swing ±20% within minutes, so only interleaved runs compare
 # binaries; a binary against itself reads 0.86–1.12 when the host is busy.
@@ -32,5 +33,8 @@ for name in "${scenes[@]}"; do
   ta=(); tb=()
   for _ in $(seq "$N"); do ta+=("$(run "$A" "${args[@]}")"); tb+=("$(run "$B" "${args[@]}")"); done
   ma=$(med "${ta[@]%@*}"); mb=$(med "${tb[@]%@*}")
-  echo "$name A=$ma B=$mb B/A=$(awk -v a="$ma" -v b="$mb" 'BEGIN {printf "%.3f", b / a}')  A:${ta[*]} B:${tb[*]}"
+  # Each round's B over its A, taken a few seconds apart: the host's
+  # drift over the whole run cancels in each ratio.
+  ratios=(); for i in "${!ta[@]}"; do ratios+=("$(awk -v a="${ta[i]%@*}" -v b="${tb[i]%@*}" 'BEGIN {printf "%.4f", b / a}')"); done
+  echo "$name A=$ma B=$mb B/A=$(awk -v a="$ma" -v b="$mb" 'BEGIN {printf "%.3f", b / a}') median(B_i/A_i)=$(med "${ratios[@]}")  A:${ta[*]} B:${tb[*]}"
 done
