@@ -700,8 +700,35 @@ fn render_leaf<L: RunTests>(
     // chord test rejects the corners, a lane each); a taller one gets the
     // exact rows of its circle in each slice (seed step 4).
     let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
+    let one_run = rect_rows.1 - rect_rows.0 < ROW_LANES as u32;
     for (cl, slice) in (cl0..).zip(&slices[cl0..cl1 + 1]) {
         stats.spheres_tested += 1;
+        if one_run {
+            // One run of rows (level 8's leaves): occlusion first, so that
+            // a closed column costs one run test and none of the column's
+            // slice arithmetic (31% of level 8's runs are closed). The
+            // same masks as below, in another order: nothing before the
+            // test changes this column's saturation depths.
+            let j = rect_rows.0 as usize;
+            let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
+                .try_into()
+                .unwrap();
+            let wanted = (1u32 << (rect_rows.1 - rect_rows.0 + 1)) - 1;
+            let open = wanted & px.tests.open_rows(leaf.key, sat_run);
+            if open == 0 {
+                continue;
+            }
+            // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
+            let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
+            if !leaf.set_slice(slice, c, sun_a) {
+                continue;
+            }
+            let (cos_col, sin_col) = proj.column_lanes(first + cl as u32);
+            let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
+            let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
+            leaf.render_open_run(px, cl, j, open, (cos_run, sin_run), stats);
+            continue;
+        }
         // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
         let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
         if !leaf.set_slice(slice, c, sun_a) {
@@ -862,6 +889,24 @@ impl LeafLanes {
             .unwrap();
         let bits = wanted & self.candidates(px.tests, runs.0, runs.1, sat_run);
         self.render_rows(px, cl, j, bits, runs, stats);
+    }
+
+    /// [`Self::render_run`] for a run whose open rows (`wanted` and the
+    /// occlusion test of [`Self::candidates`], not empty) the caller has
+    /// found already: the discriminant test, then the hits.
+    #[inline(always)]
+    fn render_open_run<L: RunTests>(
+        &self,
+        px: &mut BandPixels<L>,
+        cl: usize,
+        j: usize,
+        open: u32,
+        (cos_g, sin_g): (&[f64; ROW_LANES], &[f64; ROW_LANES]),
+        stats: &mut RenderStats,
+    ) {
+        let g = &self.geo;
+        let bits = open & px.tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g);
+        self.render_rows(px, cl, j, bits, (cos_g, sin_g), stats);
     }
 
     /// Seed steps 5–7 for the candidate rows `bits` of the run from row
