@@ -13,7 +13,9 @@
 //!    slice (centre `a, b`, radius `ρ = sqrt(r² − d²)`), its rows (SPEC step
 //!    4, [`Projection::rows_for_circle`] for spheres over 64 rows, else the
 //!    sphere's bounding rows), taken in runs of [`ROW_LANES`] rows whose
-//!    discriminant and occlusion tests are SIMD compares ([`lanes`]); per
+//!    discriminant and occlusion tests are SIMD compares ([`lanes`]; for a
+//!    sphere one run tall the occlusion test comes before any of the
+//!    column's slice arithmetic, so a closed column costs one test); per
 //!    candidate row the chord by the stable seed eq. 5 (step 5) with the
 //!    direction tables of seed step 6, two rows at a time
 //!    ([`lanes::hit_pair`]). The hit goes into the pixel's list (step 7,
