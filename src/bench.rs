@@ -492,12 +492,12 @@ fn print_table1(results: &[Measurement]) {
 /// Says what the clock probes read, and warns when they disagree: then the
 /// host changed speed between rows and their times do not compare.
 fn print_probe_note(results: &[Measurement]) {
-    let probes = results.iter().map(|m| m.speed_probe);
-    let lo = probes.clone().fold(f64::INFINITY, f64::min);
-    let hi = probes.fold(0.0, f64::max);
     if results.is_empty() {
         return;
     }
+    let probes = results.iter().map(|m| m.speed_probe);
+    let lo = probes.clone().fold(f64::INFINITY, f64::min);
+    let hi = probes.fold(0.0, f64::max);
     println!("host speed probe: {lo:.2} to {hi:.2} G dependent additions/s before the rows (probe column)");
     if lo < 0.9 * hi {
         println!(

@@ -21,9 +21,6 @@ struct Scratch {
     hits: Vec<Hit>,
 }
 
-/// One image row of the frame buffer, waiting for the task that takes it.
-type RowSlot<'a> = std::sync::Mutex<Option<(&'a mut [[f32; 4]], &'a mut [f32])>>;
-
 /// Renders one frame with the classic per-ray tracer on the current rayon
 /// pool into `fb` (reshaped to the image; every pixel overwritten). Rows
 /// are the parallel unit, pulled in order by one task per thread.
@@ -31,43 +28,22 @@ pub fn render_into(frame: &FrameSetup, isa: Isa, fb: &mut FrameBuffer) -> Render
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
-    // Rows pulled one at a time by one task per thread (as the fast
-    // renderer's bands): their costs differ by orders of magnitude
-    // (rows through the cloud against empty sky), and rayon's halving
-    // split of an indexed iterator left one core idle for much of a frame
-    // (table1 level 6, two threads over one: 1.4–1.6× before, 1.9–2.0×
-    // after).
-    let rows: Vec<RowSlot> = fb
+    // Rows in order, one at a time to each thread (`render::pull_each`,
+    // as the fast renderer's bands): rows through the cloud cost orders of
+    // magnitude more than rows of sky.
+    let rows: Vec<_> = fb
         .rgba
         .chunks_mut(w as usize)
         .zip(fb.depth.chunks_mut(w as usize))
-        .map(|r| std::sync::Mutex::new(Some(r)))
+        .enumerate()
         .collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let totals = std::sync::Mutex::new(Vec::new());
-    rayon::scope(|scope| {
-        for _ in 0..rayon::current_num_threads().min(rows.len()) {
-            scope.spawn(|_| {
-                let mut scratch = Scratch::default();
-                let mut stats = RenderStats::default();
-                loop {
-                    let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(slot) = rows.get(j) else { break };
-                    let Some((rgba_row, depth_row)) = slot.lock().unwrap().take() else {
-                        continue;
-                    };
-                    stats += render_row(frame, isa, j as u32, &mut scratch, rgba_row, depth_row);
-                }
-                totals.lock().unwrap().push(stats);
-            });
-        }
-    });
-    let row_stats = totals.into_inner().unwrap();
-    let mut stats = RenderStats::default();
-    for s in row_stats {
-        stats += s;
-    }
-    stats
+    crate::render::pull_each(
+        rows,
+        Scratch::default,
+        |scratch, (j, (rgba_row, depth_row))| {
+            render_row(frame, isa, j as u32, scratch, rgba_row, depth_row)
+        },
+    )
 }
 
 /// Renders image row `j`: [`render_row_body`] built for x86-64-v3 when the

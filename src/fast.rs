@@ -53,8 +53,7 @@ use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Tuning of the fast renderer. Neither field changes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -291,51 +290,41 @@ pub fn render_into(
         }
     }
     // Costliest bands first (by the last frame's costs), each thread
-    // pulling the next band when done: greedy longest-first scheduling,
-    // which left rayon's halving split ~15% short of two cores.
+    // pulling the next band when done: greedy longest-first scheduling
+    // (`render::pull_each`).
     let order = schedule.order(bands);
-    let slots: Vec<Mutex<Option<(usize, BandTarget)>>> = {
+    let items: Vec<(usize, BandTarget)> = {
         let mut targets: Vec<Option<BandTarget>> = targets.into_iter().map(Some).collect();
         order
             .iter()
-            .map(|&b| Mutex::new(targets[b].take().map(|t| (b, t))))
+            .map(|&b| (b, targets[b].take().expect("each band once")))
             .collect()
     };
-    let next = AtomicUsize::new(0);
     let costs: Vec<AtomicU64> = (0..bands).map(|_| AtomicU64::new(0)).collect();
-    let totals = Mutex::new(RenderStats::default());
-    rayon::scope(|scope| {
-        for _ in 0..rayon::current_num_threads().min(bands) {
-            scope.spawn(|_| {
-                let mut stats = RenderStats::default();
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(slot) = slots.get(k) else { break };
-                    let Some((b, mut target)) = slot.lock().unwrap().take() else {
-                        continue;
-                    };
-                    let first = b as u32 * bw;
-                    let columns = bw.min(w - first);
-                    let started = std::time::Instant::now();
-                    stats += SCRATCH.with(|s| {
-                        render_band(
-                            frame,
-                            opts,
-                            isa,
-                            first,
-                            columns,
-                            &mut target,
-                            &mut s.borrow_mut(),
-                        )
-                    });
-                    costs[b].store(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                }
-                *totals.lock().unwrap() += stats;
+    let stats = crate::render::pull_each(
+        items,
+        || (),
+        |_, (b, mut target)| {
+            let first = b as u32 * bw;
+            let columns = bw.min(w - first);
+            let started = std::time::Instant::now();
+            let stats = SCRATCH.with(|s| {
+                render_band(
+                    frame,
+                    opts,
+                    isa,
+                    first,
+                    columns,
+                    &mut target,
+                    &mut s.borrow_mut(),
+                )
             });
-        }
-    });
+            costs[b].store(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+            stats
+        },
+    );
     schedule.cost_ns = costs.into_iter().map(AtomicU64::into_inner).collect();
-    totals.into_inner().unwrap()
+    stats
 }
 
 /// What the fast renderer keeps from frame to frame to schedule its bands:

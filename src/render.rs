@@ -107,3 +107,41 @@ impl Renderer {
         })
     }
 }
+
+/// Runs `work` on every item of `items` on the current rayon pool, one
+/// task per thread, each pulling the next item in `items`' order as soon
+/// as it is done (greedy list scheduling: with the costliest items first
+/// it is longest-first). Both renderers schedule this way, the fast one
+/// its bands, the classic one its rows: their units differ in cost by
+/// orders of magnitude, and rayon's halving split of an indexed iterator
+/// balances them by count (it left the fast renderer ~15% short of two
+/// cores, the classic one 1.4–1.6× over one thread instead of 1.9–2.0×).
+/// `init` makes each task's scratch; the work counters are summed.
+pub(crate) fn pull_each<T: Send, S>(
+    items: Vec<T>,
+    init: impl Fn() -> S + Sync,
+    work: impl Fn(&mut S, T) -> RenderStats + Sync,
+) -> RenderStats {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let slots: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
+    let next = AtomicUsize::new(0);
+    let totals = Mutex::new(RenderStats::default());
+    rayon::scope(|scope| {
+        for _ in 0..rayon::current_num_threads().min(slots.len()) {
+            scope.spawn(|_| {
+                let mut scratch = init();
+                let mut stats = RenderStats::default();
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(slot) = slots.get(k) else { break };
+                    let Some(item) = slot.lock().unwrap().take() else {
+                        continue;
+                    };
+                    stats += work(&mut scratch, item);
+                }
+                *totals.lock().unwrap() += stats;
+            });
+        }
+    });
+    totals.into_inner().unwrap()
+}
