@@ -839,32 +839,11 @@ impl LeafLanes {
         true
     }
 
-    /// Which rows of a run can hold a hit (seed step 5's discriminant, and
-    /// occlusion): the pixel's saturation depth is not in front of the
-    /// sphere, and the ray `(cos γ, sin γ)` passes closer than `r` to the
-    /// centre. SIMD compares over the lanes ([`lanes`]), one bit per row,
-    /// the occlusion test first (the cheaper one, and the one that fails
-    /// most under a saturated front).
-    #[inline(always)]
-    fn candidates<L: RunTests>(
-        &self,
-        tests: L,
-        cos_g: &[f64; ROW_LANES],
-        sin_g: &[f64; ROW_LANES],
-        saturation: &[f64; ROW_LANES],
-    ) -> u32 {
-        let open = tests.open_rows(self.key, saturation);
-        if open == 0 {
-            return 0;
-        }
-        let g = &self.geo;
-        open & tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g)
-    }
-
     /// Seed steps 5–7 for the rows `wanted` of the run from row `j` of band
-    /// column `cl` (ray directions `cos_g`, `sin_g`): its candidate rows
-    /// ([`Self::candidates`], against the pixels' current saturation) and
-    /// their hits ([`Self::render_rows`]).
+    /// column `cl` (ray directions `cos_g`, `sin_g`): the occlusion test
+    /// first (the pixel's saturation depth is not in front of the sphere;
+    /// the cheaper test, and the one that fails most under a saturated
+    /// front), then [`Self::render_open_run`].
     #[inline(always)]
     fn render_run<L: RunTests>(
         &self,
@@ -878,13 +857,16 @@ impl LeafLanes {
         let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
             .try_into()
             .unwrap();
-        let bits = wanted & self.candidates(px.tests, runs.0, runs.1, sat_run);
-        self.render_rows(px, cl, j, bits, runs, stats);
+        let open = wanted & px.tests.open_rows(self.key, sat_run);
+        if open != 0 {
+            self.render_open_run(px, cl, j, open, runs, stats);
+        }
     }
 
-    /// [`Self::render_run`] for a run whose open rows (`wanted` and the
-    /// occlusion test of [`Self::candidates`], not empty) the caller has
-    /// found already: the discriminant test, then the hits.
+    /// Seed steps 5–7 for a run whose open rows (wanted, and passing the
+    /// occlusion test) the caller has found: those whose ray passes closer
+    /// than `r` to the centre (seed step 5's discriminant, SIMD compares
+    /// over the lanes, [`lanes`]) get their hits ([`Self::render_rows`]).
     #[inline(always)]
     fn render_open_run<L: RunTests>(
         &self,
