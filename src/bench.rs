@@ -124,6 +124,11 @@ pub struct Measurement {
     /// ([`speed_probe`]):
     /// times are comparable only between runs whose probes agree.
     pub speed_probe: f64,
+    /// Median over the runs of the share of the renderer's CPU time spent
+    /// compositing the hit lists and writing the frame buffer (the rest is
+    /// classification, intersection and hit storage; fast renderer:
+    /// [`RenderStats::composite_share`]).
+    pub composite_share: f64,
 }
 
 /// Steps of one [`speed_probe`] chain.
@@ -211,10 +216,12 @@ fn measure(
     // render only).
     let (mut fb, mut stats): (_, RenderStats) = renderer.render(&frame);
     let mut times = Vec::with_capacity(runs);
+    let mut shares = Vec::with_capacity(runs);
     for _ in 0..runs {
         let t0 = Instant::now();
         stats = renderer.render_into(&frame, &mut fb);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
+        shares.push(stats.composite_share());
     }
     let pixels = (cfg.image.width as f64) * (cfg.image.height as f64);
     let m = Measurement {
@@ -240,6 +247,7 @@ fn measure(
         mean_abs_delta_alpha: None,
         p99_abs_delta_alpha: None,
         speed_probe,
+        composite_share: median(shares),
     };
     Ok((m, fb))
 }

@@ -137,13 +137,16 @@ fn trace_pixel(
             let q = c.length_squared() - r2;
             if let Some((entry, exit)) = chord(p, h2, q, r2) {
                 stats.hits_computed += 1;
-                let cos_sun = (entry * dir_sun - c.dot(frame.sun_camera)) / s.radius;
+                // The fast renderer's arithmetic: 1/r once, then products
+                // (`make_hit`).
+                let inv_r = 1.0 / s.radius;
+                let cos_sun = (entry * dir_sun - c.dot(frame.sun_camera)) * inv_r;
                 let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
                 scratch.hits.push(make_hit(
                     entry,
                     exit,
                     h2,
-                    s.radius,
+                    inv_r,
                     sigma,
                     cos_sun,
                     hit_order(ci, s.index),

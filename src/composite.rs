@@ -198,22 +198,30 @@ pub(crate) const EXP2_64THS: [f64; 64] = {
     out
 };
 
-/// The hit of a ray on a sphere of radius `r` whose centre is at squared
-/// distance `h2` from the ray (SPEC section 4 steps 1–4), given the chord
-/// from [`chord`], the extinction `sigma` and the sun cosine at the entry.
+/// The hit of a ray on a sphere of radius `r` (given as `inv_r = 1 / r`)
+/// whose centre is at squared distance `h2` from the ray (SPEC section 4
+/// steps 1–4), given the chord from [`chord`], the extinction `sigma` and
+/// the sun cosine at the entry.
+///
+/// `h / r` is formed as `h · (1/r)`, the reciprocal taken once per sphere
+/// by the caller: the division unit was the busiest part of the fast
+/// renderer's hit loop (three divisions a hit: chord, sun cosine, this),
+/// and the product differs from the quotient by at most an ulp, far below
+/// anything the image shows. Both renderers form it so (SPEC section 5's
+/// fast ≡ classic).
 #[inline]
 pub fn make_hit(
     entry: f64,
     exit: f64,
     h2: f64,
-    r: f64,
+    inv_r: f64,
     sigma: f64,
     cos_sun: f64,
     order: u64,
 ) -> Hit {
     let base = exp_neg(sigma * (exit - entry));
     // Modifier f = 1 − h/r fades the sphere towards its rim.
-    let f = 1.0 - h2.sqrt() / r;
+    let f = 1.0 - h2.sqrt() * inv_r;
     Hit {
         entry,
         order,

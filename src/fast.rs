@@ -17,8 +17,8 @@
 //!    sphere one run tall the occlusion test comes before any of the
 //!    column's slice arithmetic, so a closed column costs one test); per
 //!    candidate row the chord by the stable seed eq. 5 (step 5) with the
-//!    direction tables of seed step 6, two rows at a time
-//!    ([`lanes::hit_pair`]). The hit goes into the pixel's list (step 7,
+//!    direction tables of seed step 6, four rows at a time
+//!    ([`RunTests::hit_quad`]). The hit goes into the pixel's list (step 7,
 //!    see 3).
 //! 3. Occlusion, exact: each pixel knows the *saturation depth* of the hits
 //!    it holds, the entry of the hit at which its sorted list first brings
@@ -561,8 +561,7 @@ fn render_band_body<L: RunTests>(
     let descended = std::time::Instant::now();
     stats.descend_ns = (descended - started).as_nanos() as u64;
     for (rgba, depth) in target.rgba.iter_mut().zip(target.depth.iter_mut()) {
-        rgba.fill([0.0; 4]);
-        depth.fill(f32::INFINITY);
+        clear_row(rgba, depth);
     }
     for w in 0..px.touched.len() {
         let mut bits = px.touched[w];
@@ -591,6 +590,31 @@ fn render_band_body<L: RunTests>(
     scratch.clean_stride = stride;
     stats.composite_ns = descended.elapsed().as_nanos() as u64;
     stats
+}
+
+/// Clears one row of a band's frame-buffer pixels (rgba 0, depth
+/// infinity), writing only the pixels that do not already hold exactly
+/// those bits. The frame buffer (20 bytes a pixel, 9.6 MB at 800×600) is
+/// far larger than a core's L2, and a store to a line not in it costs a
+/// read for ownership and later a write back; a load that finds the
+/// pixel clear costs neither and leaves the line clean. A reused buffer
+/// is mostly clear where the cloud is not (the bench's every frame; a
+/// flight's, where the cloud moved little), so this writes a small part
+/// of what `fill` did. Bits are compared, not values, so a −0 or a NaN
+/// left in the buffer is overwritten.
+#[inline(always)]
+fn clear_row(rgba: &mut [[f32; 4]], depth: &mut [f32]) {
+    let inf = f32::INFINITY.to_bits();
+    for p in rgba.iter_mut() {
+        if p.map(f32::to_bits) != [0; 4] {
+            *p = [0.0; 4];
+        }
+    }
+    for z in depth.iter_mut() {
+        if z.to_bits() != inf {
+            *z = f32::INFINITY;
+        }
+    }
 }
 
 /// What rendering a leaf in a band needs besides its pixels: the frame,
@@ -810,6 +834,7 @@ impl LeafLanes {
                 q: c.length_squared() - r * r,
                 r,
                 r2: r * r,
+                inv_r: 1.0 / r,
                 sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
                 sun_a: 0.0,
                 sun_y: sun.y,
@@ -884,42 +909,46 @@ impl LeafLanes {
 
     /// Seed steps 5–7 for the candidate rows `bits` of the run from row
     /// `j` of band column `cl`, whose ray directions are `cos_g`, `sin_g`:
-    /// two rows at a time through [`lanes::hit_pair`] (a last odd one
-    /// through [`lanes::hit_row`]), each hit that can still matter stored
-    /// in its pixel. Table1, instructions per frame against one row at a
-    /// time: level 6 −9%, level 8 −3%, level 10 even.
+    /// each half of the run with two or more candidates through
+    /// [`RunTests::hit_quad`] (four rows at once; the hit's arithmetic is
+    /// one long dependent chain, so a quad costs about what a pair did),
+    /// a lone candidate through [`lanes::hit_row`]; each hit that can
+    /// still matter is stored in its pixel. Table1, level 1 (one hit a
+    /// pixel): the hit arithmetic was 39% of the time in pairs.
     #[inline(always)]
     fn render_rows<L: RunTests>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
         j: usize,
-        mut bits: u32,
+        bits: u32,
         (cos_g, sin_g): (&[f64; ROW_LANES], &[f64; ROW_LANES]),
         stats: &mut RenderStats,
     ) {
-        while bits != 0 {
-            let k0 = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            if bits == 0 {
+        for k0 in (0..ROW_LANES).step_by(4) {
+            let half = (bits >> k0) & 0xF;
+            if half == 0 {
+                continue;
+            }
+            if half & (half - 1) == 0 {
                 // A lone row: the scalar form (the same bits).
-                if let Some(hit) = lanes::hit_row(&self.geo, cos_g[k0], sin_g[k0]) {
-                    self.store(px, cl, j + k0, hit, stats);
+                let k = k0 + half.trailing_zeros() as usize;
+                if let Some(hit) = lanes::hit_row(&self.geo, cos_g[k], sin_g[k]) {
+                    self.store(px, cl, j + k, hit, stats);
                 }
-                return;
+                continue;
             }
-            let k1 = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            let pair = lanes::hit_pair(&self.geo, [cos_g[k0], cos_g[k1]], [sin_g[k0], sin_g[k1]]);
-            // The two lanes written out (the two-element loop cost a loop
-            // counter and its branch per pair).
-            if pair.valid & 1 != 0 {
-                let hit = (pair.entry[0], pair.transmittance[0], pair.cos_sun[0]);
-                self.store(px, cl, j + k0, hit, stats);
-            }
-            if pair.valid & 2 != 0 {
-                let hit = (pair.entry[1], pair.transmittance[1], pair.cos_sun[1]);
-                self.store(px, cl, j + k1, hit, stats);
+            let quad = px.tests.hit_quad(
+                &self.geo,
+                cos_g[k0..k0 + 4].try_into().unwrap(),
+                sin_g[k0..k0 + 4].try_into().unwrap(),
+            );
+            let mut valid = half & quad.valid;
+            while valid != 0 {
+                let k = valid.trailing_zeros() as usize;
+                valid &= valid - 1;
+                let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
+                self.store(px, cl, j + k0 + k, hit, stats);
             }
         }
     }
@@ -999,4 +1028,29 @@ fn covers_open_pixel<L: RunTests>(
         }
     }
     false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every pixel ends clear, bit for bit, whatever it held: values,
+    /// −0 (equal to 0 but not its bits), NaN (equal to nothing), and
+    /// pixels already clear (left as they are).
+    #[test]
+    fn clear_row_leaves_exactly_the_clear_bits() {
+        let mut rgba = vec![
+            [0.0; 4],
+            [-0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, f32::NAN],
+            [0.25, 0.5, 0.75, 1.0],
+            [0.0, 0.0, -0.0, 0.0],
+        ];
+        let mut depth = vec![f32::INFINITY, -0.0, f32::NAN, 3.5, f32::NEG_INFINITY];
+        clear_row(&mut rgba, &mut depth);
+        for (p, z) in rgba.iter().zip(&depth) {
+            assert_eq!(p.map(f32::to_bits), [0; 4]);
+            assert_eq!(z.to_bits(), f32::INFINITY.to_bits());
+        }
+    }
 }

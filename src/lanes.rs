@@ -62,6 +62,26 @@ pub trait RunTests: Copy {
     fn run_max(self, saturation: &Run) -> f64;
     /// [`near_rows`].
     fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32;
+    /// [`hit_row`] for four rows at once: lane k is the hit of the ray
+    /// `(cos_g[k], sin_g[k])`, bit for bit.
+    fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad;
+}
+
+/// Four consecutive rows of a run: one value per row.
+pub type Quad = [f64; 4];
+
+/// The hit arithmetic of four rows at once: lane k is what [`hit_row`]
+/// gives for the ray `(cos_g[k], sin_g[k])`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HitQuad {
+    /// Bit k: lane k meets the sphere in front of the eye.
+    pub valid: u32,
+    /// Entry distance per lane (meaningless where not valid).
+    pub entry: Quad,
+    /// Modified transmittance `T'` per lane.
+    pub transmittance: Quad,
+    /// Sun cosine at the entry point per lane.
+    pub cos_sun: Quad,
 }
 
 /// The baseline run tests (SSE2 on x86-64, plain Rust elsewhere).
@@ -81,11 +101,24 @@ impl RunTests for BaselineTests {
     fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
         near_rows(a, b, d2, r2, cos_g, sin_g)
     }
+    #[inline(always)]
+    fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
+        // Two pairs.
+        let lo = hit_pair(s, [cos_g[0], cos_g[1]], [sin_g[0], sin_g[1]]);
+        let hi = hit_pair(s, [cos_g[2], cos_g[3]], [sin_g[2], sin_g[3]]);
+        let join = |a: [f64; 2], b: [f64; 2]| [a[0], a[1], b[0], b[1]];
+        HitQuad {
+            valid: lo.valid | hi.valid << 2,
+            entry: join(lo.entry, hi.entry),
+            transmittance: join(lo.transmittance, hi.transmittance),
+            cos_sun: join(lo.cos_sun, hi.cos_sun),
+        }
+    }
 }
 
 /// The AVX run tests: four rows per instruction. Only [`AvxTests::detect`]
-/// makes one, after finding AVX on this CPU, so holding one proves the
-/// CPU can run them. They are inlined where the caller is built with AVX
+/// makes one, after finding AVX and AVX2 on this CPU, so holding one
+/// proves the CPU can run them. They are inlined where the caller is built with AVX
 /// (the x86-64-v3 build of the fast renderer); elsewhere each is a call.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy, Debug)]
@@ -93,9 +126,11 @@ pub struct AvxTests(());
 
 #[cfg(target_arch = "x86_64")]
 impl AvxTests {
-    /// The AVX tests, if this CPU has AVX.
+    /// The AVX tests, if this CPU has AVX and AVX2 (the hit arithmetic's
+    /// 64-bit integer lanes).
     pub fn detect() -> Option<Self> {
-        std::is_x86_feature_detected!("avx").then_some(AvxTests(()))
+        (std::is_x86_feature_detected!("avx") && std::is_x86_feature_detected!("avx2"))
+            .then_some(AvxTests(()))
     }
 }
 
@@ -117,6 +152,12 @@ impl RunTests for AvxTests {
         // SAFETY: as in `open_rows`.
         unsafe { avx::near_rows(a, b, d2, r2, cos_g, sin_g) }
     }
+    #[inline(always)]
+    fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
+        // SAFETY: an `AvxTests` exists only once `detect` found AVX and
+        // AVX2 on this CPU, the function's requirements.
+        unsafe { avx::hit_quad(s, cos_g, sin_g) }
+    }
 }
 
 /// AVX forms of the run tests: rows in fours, one unaligned load each;
@@ -124,7 +165,8 @@ impl RunTests for AvxTests {
 /// only calling them needs AVX present.
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    use super::Run;
+    use super::{HitQuad, Quad, Run, SliceSphere};
+    use crate::composite::{EXP2_64THS, EXP_NEG_CONSTANTS as K};
     use std::arch::x86_64::*;
 
     /// Rows `k .. k + 4` of a run in one unaligned load (`_mm256_set_pd`
@@ -187,6 +229,122 @@ mod avx {
         }
         bits
     }
+
+    /// `a` where `mask` (all ones or all zeros per lane, as compares
+    /// give), else `b`.
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn select(mask: __m256d, a: __m256d, b: __m256d) -> __m256d {
+        _mm256_blendv_pd(b, a, mask)
+    }
+
+    /// The four lanes of a register.
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn lanes(v: __m256d) -> Quad {
+        let mut out = [0.0; 4];
+        // SAFETY: `out` is 4 writable f64 (32 bytes); `storeu` has no
+        // alignment requirement; AVX is enabled for this function.
+        unsafe { _mm256_storeu_pd(out.as_mut_ptr(), v) };
+        out
+    }
+
+    /// [`super::hit_row`] in four lanes: every step is the scalar one's
+    /// (and the SSE2 pair's), so every lane has the same bits. Rows whose
+    /// run tests passed are usually consecutive, and the hit's arithmetic
+    /// is one long dependent chain (square root, division, `exp`), so four
+    /// lanes of it cost about what two did: a run of eight open rows is
+    /// two quads instead of four pairs.
+    #[inline]
+    #[target_feature(enable = "avx,avx2")]
+    pub fn hit_quad(s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
+        let set = _mm256_set1_pd;
+        let zero = _mm256_setzero_pd();
+        let one = set(1.0);
+        // SAFETY (both loads): each reference is 4 contiguous initialised
+        // f64, the 32 bytes read; `loadu` has no alignment requirement.
+        let cg = unsafe { _mm256_loadu_pd(cos_g.as_ptr()) };
+        let sg = unsafe { _mm256_loadu_pd(sin_g.as_ptr()) };
+        let (a, b) = (set(s.a), set(s.b));
+        // Nearest approach and offset (as `hit_row`).
+        let p = _mm256_add_pd(_mm256_mul_pd(a, cg), _mm256_mul_pd(b, sg));
+        let e = _mm256_sub_pd(_mm256_mul_pd(a, sg), _mm256_mul_pd(b, cg));
+        let h2 = _mm256_add_pd(set(s.d2), _mm256_mul_pd(e, e));
+        // The stable chord (`composite::chord`): both roots from the one
+        // without cancellation, chosen by the sign of p.
+        let disc = _mm256_sub_pd(set(s.r2), h2);
+        let meets = _mm256_cmp_pd::<_CMP_GT_OQ>(disc, zero);
+        let sq = _mm256_sqrt_pd(disc);
+        let forward = _mm256_cmp_pd::<_CMP_GT_OQ>(p, zero);
+        let far = select(forward, _mm256_add_pd(p, sq), _mm256_sub_pd(p, sq));
+        let near = _mm256_div_pd(set(s.q), far);
+        let l1 = select(forward, near, far);
+        let l2 = select(forward, far, near);
+        let in_front = _mm256_cmp_pd::<_CMP_GT_OQ>(l2, zero);
+        let valid = _mm256_movemask_pd(_mm256_and_pd(meets, in_front)) as u32;
+        // max(l1, 0): the second operand (+0) where l1 is NaN or ≤ 0, as
+        // `_mm_max_pd` and the scalar select.
+        let entry = _mm256_max_pd(l1, zero);
+        // Sun cosine at the entry point.
+        let w_sun = _mm256_add_pd(
+            _mm256_mul_pd(cg, set(s.sun_a)),
+            _mm256_mul_pd(sg, set(s.sun_y)),
+        );
+        let cos_sun = _mm256_mul_pd(
+            _mm256_sub_pd(_mm256_mul_pd(entry, w_sun), set(s.c_sun)),
+            set(s.inv_r),
+        );
+        // exp(−σ (exit − entry)) as `composite::exp_neg`.
+        let x = _mm256_mul_pd(set(s.sigma), _mm256_sub_pd(l2, entry));
+        let y = _mm256_sub_pd(zero, _mm256_min_pd(_mm256_max_pd(x, zero), set(708.0)));
+        let t = _mm256_add_pd(_mm256_mul_pd(y, set(K.inv_ln2_64)), set(K.round));
+        let m_f = _mm256_sub_pd(t, set(K.round));
+        let m = _mm256_sub_epi64(
+            _mm256_castpd_si256(t),
+            _mm256_set1_epi64x(K.round.to_bits() as i64),
+        );
+        let r = _mm256_sub_pd(
+            _mm256_sub_pd(y, _mm256_mul_pd(m_f, set(K.ln2_64_hi))),
+            _mm256_mul_pd(m_f, set(K.ln2_64_lo)),
+        );
+        let r2 = _mm256_mul_pd(r, r);
+        let poly = _mm256_add_pd(
+            _mm256_add_pd(one, r),
+            _mm256_mul_pd(
+                r2,
+                _mm256_add_pd(
+                    _mm256_add_pd(set(0.5), _mm256_mul_pd(r, set(1.0 / 6.0))),
+                    _mm256_mul_pd(
+                        r2,
+                        _mm256_add_pd(set(1.0 / 24.0), _mm256_mul_pd(r, set(1.0 / 120.0))),
+                    ),
+                ),
+            ),
+        );
+        // 2^floor(m/64): m + 2^22 is positive and a multiple of 64 away
+        // from m, so a logical shift gives floor(m/64) + 2^16.
+        let k = _mm256_srli_epi64::<6>(_mm256_add_epi64(m, _mm256_set1_epi64x(1 << 22)));
+        let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_add_epi64(
+            k,
+            _mm256_set1_epi64x(1023 - (1 << 16)),
+        )));
+        let index = _mm256_and_si256(m, _mm256_set1_epi64x(63));
+        let table: &[f64; 64] = &EXP2_64THS;
+        // SAFETY: every index is in 0..64 (masked just above) and `table`
+        // is a live reference to 64 f64, so each of the four 8-byte reads
+        // (index × scale 8) is in bounds; AVX2 is enabled here.
+        let table = unsafe { _mm256_i64gather_pd::<8>(table.as_ptr(), index) };
+        let base = _mm256_mul_pd(_mm256_mul_pd(table, poly), scale);
+        // T' = T·f + 1 − f with f = 1 − h/r (`composite::make_hit`).
+        let f = _mm256_sub_pd(one, _mm256_mul_pd(_mm256_sqrt_pd(h2), set(s.inv_r)));
+        let tp = _mm256_sub_pd(_mm256_add_pd(_mm256_mul_pd(base, f), one), f);
+        HitQuad {
+            valid,
+            entry: lanes(entry),
+            transmittance: lanes(tp),
+            cos_sun: lanes(cos_sun),
+        }
+    }
 }
 
 /// One rendered sphere seen in one column's slice: what the hit arithmetic
@@ -205,6 +363,10 @@ pub struct SliceSphere {
     pub r: f64,
     /// Radius squared.
     pub r2: f64,
+    /// `1 / r`, once per sphere: the sun cosine and the rim fade multiply
+    /// by it, so that a hit costs one division (the chord's) instead of
+    /// three ([`crate::composite::make_hit`]).
+    pub inv_r: f64,
     /// Extinction of the sphere's level.
     pub sigma: f64,
     /// The sun in slice coordinates: `w·sun = cosγ sun_a + sinγ sun_y`.
@@ -241,8 +403,8 @@ pub fn hit_row(s: &SliceSphere, cg: f64, sg: f64) -> Option<(f64, f64, f64)> {
     let e = s.a * sg - s.b * cg;
     let h2 = s.d2 + e * e;
     let (entry, exit) = crate::composite::chord(p, h2, s.q, s.r2)?;
-    let cos_sun = (entry * (cg * s.sun_a + sg * s.sun_y) - s.c_sun) / s.r;
-    let hit = crate::composite::make_hit(entry, exit, h2, s.r, s.sigma, cos_sun, 0);
+    let cos_sun = (entry * (cg * s.sun_a + sg * s.sun_y) - s.c_sun) * s.inv_r;
+    let hit = crate::composite::make_hit(entry, exit, h2, s.inv_r, s.sigma, cos_sun, 0);
     Some((entry, hit.transmittance, cos_sun))
 }
 
@@ -402,7 +564,10 @@ mod sse2 {
         let entry = _mm_max_pd(l1, zero);
         // Sun cosine at the entry point.
         let w_sun = _mm_add_pd(_mm_mul_pd(cg, set(s.sun_a)), _mm_mul_pd(sg, set(s.sun_y)));
-        let cos_sun = _mm_div_pd(_mm_sub_pd(_mm_mul_pd(entry, w_sun), set(s.c_sun)), set(s.r));
+        let cos_sun = _mm_mul_pd(
+            _mm_sub_pd(_mm_mul_pd(entry, w_sun), set(s.c_sun)),
+            set(s.inv_r),
+        );
         // exp(−σ (exit − entry)) as `composite::exp_neg`.
         let x = _mm_mul_pd(set(s.sigma), _mm_sub_pd(l2, entry));
         let y = _mm_sub_pd(zero, _mm_min_pd(_mm_max_pd(x, zero), set(708.0)));
@@ -445,7 +610,7 @@ mod sse2 {
         );
         let base = _mm_mul_pd(_mm_mul_pd(table, poly), scale);
         // T' = T·f + 1 − f with f = 1 − h/r (`composite::make_hit`).
-        let f = _mm_sub_pd(one, _mm_div_pd(_mm_sqrt_pd(h2), set(s.r)));
+        let f = _mm_sub_pd(one, _mm_mul_pd(_mm_sqrt_pd(h2), set(s.inv_r)));
         let tp = _mm_sub_pd(_mm_add_pd(_mm_mul_pd(base, f), one), f);
         HitPair {
             valid,
@@ -505,6 +670,7 @@ mod tests {
                 q: a * a + b * b + d * d - r * r,
                 r,
                 r2: r * r,
+                inv_r: 1.0 / r,
                 sigma: 0.0391 * (1.0 + v[5].abs()),
                 sun_a: 0.5,
                 sun_y: 0.6,
@@ -532,6 +698,79 @@ mod tests {
         }
         // Most lanes meet their sphere, and some do not.
         assert!((30_000..95_000).contains(&valid_lanes), "{valid_lanes}");
+    }
+
+    /// Both builds' hit quads are the plain form's, bit for bit, lane by
+    /// lane, on the spheres of `hit_pair_matches_the_plain_form` with four
+    /// rays each; the AVX one exercises every `exp` table index.
+    #[test]
+    fn hit_quad_matches_the_plain_form() {
+        let mut next = runs(17);
+        let (mut valid_lanes, mut indices) = (0, [false; 64]);
+        for t in 0..50_000 {
+            let v = next();
+            let w = next();
+            let r = 0.5 + (v[0] + 20.0) * 2.0;
+            let d = (v[1] + 20.0) / 40.0 * r * 1.05;
+            let a = match t % 4 {
+                0 => v[2] * 0.02 * r,
+                1 => -(v[2].abs() + r),
+                _ => (v[2] + 20.0) * 100.0,
+            };
+            let b = v[3] * 2.0 * r / 40.0 + a * 0.001 * v[4];
+            let s = SliceSphere {
+                a,
+                b,
+                d2: d * d,
+                q: a * a + b * b + d * d - r * r,
+                r,
+                r2: r * r,
+                inv_r: 1.0 / r,
+                sigma: 0.0391 * (1.0 + v[5].abs()) * (1.0 + w[4].abs()),
+                sun_a: 0.5,
+                sun_y: 0.6,
+                c_sun: a * 0.5 + b * 0.6,
+            };
+            let base = b.atan2(a);
+            let spread = 1.5 * r / (a * a + b * b).sqrt().max(r);
+            let g = [v[6], v[7], w[0], w[1]].map(|x| base + x / 20.0 * spread);
+            let (cos_g, sin_g) = (g.map(f64::cos), g.map(f64::sin));
+            let plain: Vec<_> = (0..4).map(|k| hit_row(&s, cos_g[k], sin_g[k])).collect();
+            let mut quads = vec![BaselineTests.hit_quad(&s, &cos_g, &sin_g)];
+            #[cfg(target_arch = "x86_64")]
+            if let Some(avx) = AvxTests::detect() {
+                quads.push(avx.hit_quad(&s, &cos_g, &sin_g));
+            }
+            for quad in &quads {
+                for (k, want) in plain.iter().enumerate() {
+                    assert_eq!(quad.valid >> k & 1 == 1, want.is_some(), "{s:?} {g:?}");
+                    if let Some((entry, tp, cos_sun)) = *want {
+                        assert_eq!(quad.entry[k].to_bits(), entry.to_bits());
+                        assert_eq!(quad.transmittance[k].to_bits(), tp.to_bits());
+                        assert_eq!(quad.cos_sun[k].to_bits(), cos_sun.to_bits());
+                    }
+                }
+            }
+            for (k, want) in plain.iter().enumerate() {
+                if want.is_some() {
+                    valid_lanes += 1;
+                    // Roughly the table index `exp_neg` takes for this
+                    // lane's optical depth (for the coverage check only).
+                    let k64 = crate::composite::EXP_NEG_CONSTANTS.inv_ln2_64;
+                    let y = -(s.sigma * chord_length(&s, cos_g[k], sin_g[k])).clamp(0.0, 708.0);
+                    indices[((y * k64).round() as i64 & 63) as usize] = true;
+                }
+            }
+        }
+        assert!((60_000..190_000).contains(&valid_lanes), "{valid_lanes}");
+        assert!(indices.iter().all(|&b| b), "every exp table index met");
+    }
+
+    /// Exit minus entry of the ray on `s` (0 where it misses).
+    fn chord_length(s: &SliceSphere, cg: f64, sg: f64) -> f64 {
+        let p = s.a * cg + s.b * sg;
+        let e = s.a * sg - s.b * cg;
+        crate::composite::chord(p, s.d2 + e * e, s.q, s.r2).map_or(0.0, |(l1, l2)| l2 - l1)
     }
 
     /// The SIMD forms give exactly the plain forms' masks and maxima,
