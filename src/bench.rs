@@ -258,9 +258,9 @@ pub fn alpha_error(
     b: &crate::composite::FrameBuffer,
 ) -> (f64, f64) {
     let mut d: Vec<f64> = a
-        .rgba
+        .rgba()
         .iter()
-        .zip(&b.rgba)
+        .zip(b.rgba())
         .map(|(x, y)| (x[3] - y[3]).abs() as f64)
         .collect();
     let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;

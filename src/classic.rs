@@ -31,10 +31,10 @@ pub fn render_into(frame: &FrameSetup, isa: Isa, fb: &mut FrameBuffer) -> Render
     // Rows in order, one at a time to each thread (`render::pull_each`,
     // as the fast renderer's bands): rows through the cloud cost orders of
     // magnitude more than rows of sky.
-    let rows: Vec<_> = fb
-        .rgba
+    let (rgba, depth) = fb.pixels_mut();
+    let rows: Vec<_> = rgba
         .chunks_mut(w as usize)
-        .zip(fb.depth.chunks_mut(w as usize))
+        .zip(depth.chunks_mut(w as usize))
         .enumerate()
         .collect();
     crate::render::pull_each(

@@ -347,16 +347,40 @@ pub fn composite_sorted(
 
 /// A rendered frame: premultiplied scene-linear RGBA and depth, row-major
 /// (row 0 at the top), the one output type of both renderers.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// Its pixels are read through [`Self::rgba`] / [`Self::depth`] and
+/// written through [`Self::pixels_mut`] (or the two `_mut` accessors),
+/// which keeps the two planes the frame's size and lets the buffer know
+/// which pixels it holds clear: the fast renderer records the pixels it
+/// left clear, and clears only those that it does not hit now and that
+/// are not known clear already, instead of writing the whole 9.6 MB of an
+/// 800×600 frame (larger than a core's L2) every frame. Any other write
+/// forgets that knowledge, so it is never stale.
+#[derive(Clone, Debug)]
 pub struct FrameBuffer {
     /// Width in pixels.
     pub width: u32,
     /// Height in pixels.
     pub height: u32,
     /// Premultiplied RGBA per pixel, `j * width + i`.
-    pub rgba: Vec<[f32; 4]>,
+    rgba: Vec<[f32; 4]>,
     /// Distance along the ray to the first sphere met (infinity where none).
-    pub depth: Vec<f32>,
+    depth: Vec<f32>,
+    /// Pixels known to hold exactly the clear bits (RGBA +0, depth +∞):
+    /// bit `j % 64` of word `i * ceil(height / 64) + j / 64` for pixel
+    /// (i, j). Empty when nothing is known.
+    known_clear: Vec<u64>,
+}
+
+/// Frames are equal when their sizes and pixel values are (what is known
+/// about them is not part of the frame).
+impl PartialEq for FrameBuffer {
+    fn eq(&self, other: &Self) -> bool {
+        self.width == other.width
+            && self.height == other.height
+            && self.rgba == other.rgba
+            && self.depth == other.depth
+    }
 }
 
 impl FrameBuffer {
@@ -368,6 +392,7 @@ impl FrameBuffer {
             height,
             rgba: vec![[0.0; 4]; n],
             depth: vec![f32::INFINITY; n],
+            known_clear: Vec::new(),
         }
     }
 
@@ -375,11 +400,68 @@ impl FrameBuffer {
     /// is large enough. Pixel values are left unspecified: for renderers
     /// that overwrite every pixel.
     pub fn reshape(&mut self, width: u32, height: u32) {
+        if (width, height) != (self.width, self.height) {
+            // Pixels move to other places: forget which are clear.
+            self.known_clear.clear();
+        }
         let n = width as usize * height as usize;
         self.width = width;
         self.height = height;
         self.rgba.resize(n, [0.0; 4]);
         self.depth.resize(n, f32::INFINITY);
+    }
+
+    /// Premultiplied RGBA per pixel, `j * width + i`.
+    #[inline]
+    pub fn rgba(&self) -> &[[f32; 4]] {
+        &self.rgba
+    }
+
+    /// Depth per pixel, `j * width + i`: the distance along the ray to the
+    /// first sphere met (infinity where none).
+    #[inline]
+    pub fn depth(&self) -> &[f32] {
+        &self.depth
+    }
+
+    /// Both planes to write (forgetting which pixels are known clear).
+    #[inline]
+    pub fn pixels_mut(&mut self) -> (&mut [[f32; 4]], &mut [f32]) {
+        self.known_clear.clear();
+        (&mut self.rgba, &mut self.depth)
+    }
+
+    /// The RGBA plane to write (see [`Self::pixels_mut`]).
+    #[inline]
+    pub fn rgba_mut(&mut self) -> &mut [[f32; 4]] {
+        self.pixels_mut().0
+    }
+
+    /// The depth plane to write (see [`Self::pixels_mut`]).
+    #[inline]
+    pub fn depth_mut(&mut self) -> &mut [f32] {
+        self.pixels_mut().1
+    }
+
+    /// Words of [`Self::known_clear`] per column: `ceil(height / 64)`.
+    #[inline]
+    pub(crate) fn clear_words(&self) -> usize {
+        (self.height as usize).div_ceil(64)
+    }
+
+    /// Both planes and the per-column known-clear bits (made the frame's
+    /// size, all unknown if they were not), for a renderer that keeps the
+    /// bits true: every pixel it writes a non-clear value into it marks
+    /// unknown, every pixel it clears it may mark known.
+    pub(crate) fn pixels_and_known_clear(
+        &mut self,
+    ) -> (&mut [[f32; 4]], &mut [f32], &mut [u64]) {
+        let words = self.width as usize * self.clear_words();
+        if self.known_clear.len() != words {
+            self.known_clear.clear();
+            self.known_clear.resize(words, 0);
+        }
+        (&mut self.rgba, &mut self.depth, &mut self.known_clear)
     }
 
     /// Index of pixel (i, j).
@@ -390,7 +472,7 @@ impl FrameBuffer {
 
     /// The frame composited over a uniform sky, still scene-linear RGB.
     pub fn over_sky(&self, sky: [f64; 3]) -> Vec<[f32; 3]> {
-        self.rgba
+        self.rgba()
             .iter()
             .map(|p| {
                 let t = 1.0 - p[3];

@@ -232,6 +232,9 @@ impl<L: RunTests> BandPixels<'_, L> {
 struct BandTarget<'a> {
     rgba: Vec<&'a mut [[f32; 4]]>,
     depth: Vec<&'a mut [f32]>,
+    /// The band's columns of the frame's known-clear bits
+    /// ([`FrameBuffer`]): `words` u64 a column, as `touched`.
+    known_clear: &'a mut [u64],
 }
 
 /// Whether a sphere of centre `c` and bound `r` meets at least one slice
@@ -273,14 +276,18 @@ pub fn render_into(
     fb.reshape(w, h);
     let bw = opts.band_width.clamp(1, w);
     let bands = w.div_ceil(bw) as usize;
-    let mut targets: Vec<BandTarget> = (0..bands)
-        .map(|_| BandTarget {
+    let words = fb.clear_words();
+    let (rgba, depth, known_clear) = fb.pixels_and_known_clear();
+    let (wu, bwu) = (w as usize, bw as usize);
+    let mut targets: Vec<BandTarget> = known_clear
+        .chunks_mut(bwu * words)
+        .map(|known_clear| BandTarget {
             rgba: Vec::with_capacity(h as usize),
             depth: Vec::with_capacity(h as usize),
+            known_clear,
         })
         .collect();
-    let (wu, bwu) = (w as usize, bw as usize);
-    for (rgba_row, depth_row) in fb.rgba.chunks_mut(wu).zip(fb.depth.chunks_mut(wu)) {
+    for (rgba_row, depth_row) in rgba.chunks_mut(wu).zip(depth.chunks_mut(wu)) {
         for (t, (r, d)) in targets
             .iter_mut()
             .zip(rgba_row.chunks_mut(bwu).zip(depth_row.chunks_mut(bwu)))
@@ -560,8 +567,25 @@ fn render_band_body<L: RunTests>(
     // Everything is found: composite each pixel's list front to back.
     let descended = std::time::Instant::now();
     stats.descend_ns = (descended - started).as_nanos() as u64;
-    for (rgba, depth) in target.rgba.iter_mut().zip(target.depth.iter_mut()) {
-        clear_row(rgba, depth);
+    // Pixels not hit now are cleared unless the frame buffer knows them
+    // clear already; from now on it knows every such pixel clear, and the
+    // hit ones (written below) not.
+    for w in 0..px.touched.len() {
+        let (cl, row0) = (w / words, (w % words) * 64);
+        // The rows of this word inside the image.
+        let rows = if h - row0 >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << (h - row0)) - 1
+        };
+        let clear = rows & !px.touched[w];
+        let mut stale = clear & !target.known_clear[w];
+        while stale != 0 {
+            let j = row0 + stale.trailing_zeros() as usize;
+            stale &= stale - 1;
+            (target.rgba[j][cl], target.depth[j][cl]) = ([0.0; 4], f32::INFINITY);
+        }
+        target.known_clear[w] = clear;
     }
     for w in 0..px.touched.len() {
         let mut bits = px.touched[w];
@@ -590,31 +614,6 @@ fn render_band_body<L: RunTests>(
     scratch.clean_stride = stride;
     stats.composite_ns = descended.elapsed().as_nanos() as u64;
     stats
-}
-
-/// Clears one row of a band's frame-buffer pixels (rgba 0, depth
-/// infinity), writing only the pixels that do not already hold exactly
-/// those bits. The frame buffer (20 bytes a pixel, 9.6 MB at 800×600) is
-/// far larger than a core's L2, and a store to a line not in it costs a
-/// read for ownership and later a write back; a load that finds the
-/// pixel clear costs neither and leaves the line clean. A reused buffer
-/// is mostly clear where the cloud is not (the bench's every frame; a
-/// flight's, where the cloud moved little), so this writes a small part
-/// of what `fill` did. Bits are compared, not values, so a −0 or a NaN
-/// left in the buffer is overwritten.
-#[inline(always)]
-fn clear_row(rgba: &mut [[f32; 4]], depth: &mut [f32]) {
-    let inf = f32::INFINITY.to_bits();
-    for p in rgba.iter_mut() {
-        if p.map(f32::to_bits) != [0; 4] {
-            *p = [0.0; 4];
-        }
-    }
-    for z in depth.iter_mut() {
-        if z.to_bits() != inf {
-            *z = f32::INFINITY;
-        }
-    }
 }
 
 /// What rendering a leaf in a band needs besides its pixels: the frame,
@@ -1030,27 +1029,3 @@ fn covers_open_pixel<L: RunTests>(
     false
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Every pixel ends clear, bit for bit, whatever it held: values,
-    /// −0 (equal to 0 but not its bits), NaN (equal to nothing), and
-    /// pixels already clear (left as they are).
-    #[test]
-    fn clear_row_leaves_exactly_the_clear_bits() {
-        let mut rgba = vec![
-            [0.0; 4],
-            [-0.0, 0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, f32::NAN],
-            [0.25, 0.5, 0.75, 1.0],
-            [0.0, 0.0, -0.0, 0.0],
-        ];
-        let mut depth = vec![f32::INFINITY, -0.0, f32::NAN, 3.5, f32::NEG_INFINITY];
-        clear_row(&mut rgba, &mut depth);
-        for (p, z) in rgba.iter().zip(&depth) {
-            assert_eq!(p.map(f32::to_bits), [0; 4]);
-            assert_eq!(z.to_bits(), f32::INFINITY.to_bits());
-        }
-    }
-}

@@ -40,8 +40,8 @@ fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> 
     let f = render(scene, pose, 0.0, Algorithm::Fast, threads);
     let c = render(scene, pose, 0.0, Algorithm::Classic, threads);
     let mut covered = 0usize;
-    for k in 0..f.rgba.len() {
-        let (a, b) = (f.rgba[k], c.rgba[k]);
+    for k in 0..f.rgba().len() {
+        let (a, b) = (f.rgba()[k], c.rgba()[k]);
         assert!(
             (a[3] - b[3]).abs() <= 1e-4,
             "{what}: pixel {k} alpha {} vs {}",
@@ -54,7 +54,7 @@ fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> 
                 "{what}: pixel {k} rgb {a:?} vs {b:?}"
             );
         }
-        let (za, zb) = (f.depth[k], c.depth[k]);
+        let (za, zb) = (f.depth()[k], c.depth()[k]);
         if za.is_infinite() || zb.is_infinite() {
             assert_eq!(za, zb, "{what}: pixel {k} depth");
         } else {
@@ -67,7 +67,7 @@ fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> 
             covered += 1;
         }
     }
-    covered as f64 / f.rgba.len() as f64
+    covered as f64 / f.rgba().len() as f64
 }
 
 fn table1_pose() -> CameraPose {
@@ -188,7 +188,7 @@ fn single_sphere_closed_form() {
             for i in 0..w {
                 let dir = s.projection.spec_direction(i, j).normalize();
                 let dist = one.center.cross(dir).length();
-                let a = fb.rgba[fb.index(i, j)][3] as f64;
+                let a = fb.rgba()[fb.index(i, j)][3] as f64;
                 if dist >= one.radius {
                     assert_eq!(a, 0.0);
                     continue;
@@ -201,7 +201,7 @@ fn single_sphere_closed_form() {
                     "{alg:?} ({i},{j}): {a} vs {}",
                     1.0 - t_mod
                 );
-                let z = fb.depth[fb.index(i, j)] as f64;
+                let z = fb.depth()[fb.index(i, j)] as f64;
                 let entry = one.center.dot(dir) - chord / 2.0;
                 assert!((z - entry).abs() < 1e-3, "depth {z} vs {entry}");
                 checked += 1;
@@ -215,7 +215,7 @@ fn single_sphere_closed_form() {
     for alg in [Algorithm::Fast, Algorithm::Classic] {
         let fb = render(&s, pose, 0.0, alg, 1);
         let dir = s.projection.spec_direction(w / 2, h / 2).normalize();
-        let px = fb.rgba[fb.index(w / 2, h / 2)];
+        let px = fb.rgba()[fb.index(w / 2, h / 2)];
         assert_eq!(px[3], 1.0);
         let cos_sun = {
             let c = DVec3::new(0.0, 0.0, 500.0);
@@ -286,12 +286,61 @@ fn render_into_overwrites_every_pixel() {
         let (fresh, _) = r.render(&frame);
         for (w, h) in [(97, 61), (200, 150), (10, 3)] {
             let mut reused = FrameBuffer::new(w, h);
-            reused.rgba.fill([f32::NAN; 4]);
-            reused.depth.fill(f32::NAN);
+            reused.rgba_mut().fill([f32::NAN; 4]);
+            reused.depth_mut().fill(f32::NAN);
             r.render_into(&frame, &mut reused);
             assert!(reused == fresh, "{alg:?}: reused {w}x{h} buffer differs");
         }
     }
+}
+
+/// One buffer through frames whose clouds cover different pixels (a
+/// moving camera), other band widths and the classic renderer, and after
+/// writes of its own: each time it holds exactly the frame a fresh buffer
+/// gets. The fast renderer skips clearing the pixels the buffer knows
+/// clear; this is what would show a pixel wrongly taken as clear.
+#[test]
+fn reused_buffer_follows_the_frames() {
+    use cloudslice::fast::FastOptions;
+    let s = scene(ProjectionKind::Pinhole, 160, 130, vec![cloud(5)], 0.2);
+    let here = s.frame(table1_pose(), 0.0);
+    let there = s.frame(
+        CameraPose::from_attitude(DVec3::new(300.0, 50.0, -2500.0), -10.0, 2.0, 0.0),
+        0.0,
+    );
+    let fast = Renderer::new(Algorithm::Fast, 2).unwrap();
+    let narrow = Renderer::new(Algorithm::Fast, 2)
+        .unwrap()
+        .with_fast_options(FastOptions {
+            band_width: 8,
+            occlusion: true,
+        });
+    let classic = Renderer::new(Algorithm::Classic, 2).unwrap();
+    let (fresh_here, _) = fast.render(&here);
+    let (fresh_there, _) = fast.render(&there);
+    assert!(fresh_here != fresh_there, "the two frames must differ");
+    let mut fb = FrameBuffer::new(1, 1);
+    let steps: [(&Renderer, _, _, &str); 6] = [
+        (&fast, &here, &fresh_here, "fast here"),
+        (&fast, &there, &fresh_there, "fast there after here"),
+        (&narrow, &here, &fresh_here, "narrow bands here"),
+        (&fast, &there, &fresh_there, "fast there after narrow"),
+        (&fast, &there, &fresh_there, "fast there again"),
+        (&fast, &here, &fresh_here, "fast here after there"),
+    ];
+    for (r, frame, fresh, what) in steps {
+        r.render_into(frame, &mut fb);
+        assert!(fb == *fresh, "{what}");
+    }
+    // Writes from outside, at pixels the fast renderer left clear.
+    let sky = fresh_here.rgba().iter().position(|p| p[3] == 0.0).unwrap();
+    fb.rgba_mut()[sky] = [f32::NAN; 4];
+    fb.depth_mut()[sky + 1] = 1.0;
+    fast.render_into(&here, &mut fb);
+    assert!(fb == fresh_here, "after writes of its own");
+    classic.render_into(&there, &mut fb);
+    fast.render_into(&here, &mut fb);
+    assert!(fb == fresh_here, "fast after classic");
 }
 
 /// One renderer alternating image sizes (its threads' scratch changes

@@ -19,8 +19,8 @@ fn test_frame(w: u32, h: u32) -> FrameBuffer {
         for i in 0..w {
             let k = fb.index(i, j);
             let a = ((i * 7 + j * 13) % 17) as f32 / 16.0;
-            fb.rgba[k] = [a * 0.9, a * 0.5 + 0.001, a * 0.25, a];
-            fb.depth[k] = if a == 0.0 {
+            fb.rgba_mut()[k] = [a * 0.9, a * 0.5 + 0.001, a * 0.25, a];
+            fb.depth_mut()[k] = if a == 0.0 {
                 f32::INFINITY
             } else {
                 1234.5 + i as f32 * 0.25 + j as f32
@@ -74,8 +74,8 @@ fn every_compression_round_trips() {
             .find(|c| c.name.eq("A"))
             .unwrap();
         let alpha: Vec<f32> = a.sample_data.values_as_f32().collect();
-        assert_eq!(alpha.len(), fb.rgba.len());
-        for (got, px) in alpha.iter().zip(&fb.rgba) {
+        assert_eq!(alpha.len(), fb.rgba().len());
+        for (got, px) in alpha.iter().zip(fb.rgba()) {
             assert_eq!(*got, exr::prelude::f16::from_f32(px[3]).to_f32());
         }
         sizes.push(std::fs::metadata(&path).unwrap().len());
@@ -112,8 +112,8 @@ fn round_trip_channels_values_and_attributes() {
                     .iter()
                     .position(|n| *n == name)
                     .unwrap();
-                assert_eq!(v.len(), fb.rgba.len());
-                for (got, want) in v.iter().zip(&fb.rgba) {
+                assert_eq!(v.len(), fb.rgba().len());
+                for (got, want) in v.iter().zip(fb.rgba()) {
                     let (g, w) = (got.to_f32(), want[c]);
                     assert!(
                         (g - w).abs() <= 1e-3 * w.abs().max(1e-3),
@@ -121,7 +121,7 @@ fn round_trip_channels_values_and_attributes() {
                     );
                 }
             }
-            (FlatSamples::F32(v), "Z") => assert_eq!(v, &fb.depth),
+            (FlatSamples::F32(v), "Z") => assert_eq!(v, fb.depth()),
             (other, _) => panic!("channel {name} has the wrong type: {other:?}"),
         }
     }
@@ -302,7 +302,7 @@ fn disk_full_keeps_the_good_file() {
     // Noise does not compress: far more than 64 KiB.
     let mut big = FrameBuffer::new(256, 256);
     let mut x: u32 = 1;
-    for p in big.rgba.iter_mut() {
+    for p in big.rgba_mut().iter_mut() {
         for c in p.iter_mut() {
             x ^= x << 13;
             x ^= x >> 17;

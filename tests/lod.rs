@@ -39,7 +39,7 @@ fn check(extra: &[&str], what: &str) {
         "{what}: LOD did not cut the work"
     );
     assert!(
-        approx.rgba.iter().filter(|p| p[3] > 0.0).count() > 10_000,
+        approx.rgba().iter().filter(|p| p[3] > 0.0).count() > 10_000,
         "{what}: the cloud is there"
     );
 }

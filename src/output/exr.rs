@@ -128,13 +128,13 @@ pub fn frame_from_time_code(tc: &TimeCode) -> u32 {
 /// intact. Single-threaded (`non_parallel`), as the pipeline owns the cores.
 pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), OutputError> {
     check_frame(path, fb)?;
-    let half = |c: usize| -> Vec<f16> { fb.rgba.iter().map(|p| f16::from_f32(p[c])).collect() };
+    let half = |c: usize| -> Vec<f16> { fb.rgba().iter().map(|p| f16::from_f32(p[c])).collect() };
     let channels = vec![
         AnyChannel::new("R", FlatSamples::F16(half(0))),
         AnyChannel::new("G", FlatSamples::F16(half(1))),
         AnyChannel::new("B", FlatSamples::F16(half(2))),
         AnyChannel::new("A", FlatSamples::F16(half(3))),
-        AnyChannel::new("Z", FlatSamples::F32(fb.depth.clone())),
+        AnyChannel::new("Z", FlatSamples::F32(fb.depth().to_vec())),
     ];
     let mut attributes = LayerAttributes {
         world_to_camera: Some(world_to_camera_attribute(&meta.pose)),

@@ -66,13 +66,13 @@ pub(crate) fn check_frame(
     fb: &crate::composite::FrameBuffer,
 ) -> Result<(), OutputError> {
     let n = fb.width as usize * fb.height as usize;
-    if fb.rgba.len() != n || fb.depth.len() != n {
+    if fb.rgba().len() != n || fb.depth().len() != n {
         return Err(OutputError::BadFrame {
             path: path.to_path_buf(),
             width: fb.width,
             height: fb.height,
-            rgba: fb.rgba.len(),
-            depth: fb.depth.len(),
+            rgba: fb.rgba().len(),
+            depth: fb.depth().len(),
         });
     }
     Ok(())

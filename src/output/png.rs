@@ -83,7 +83,7 @@ mod tests {
     fn png_round_trip() {
         let dir = tempfile::tempdir().unwrap();
         let mut fb = FrameBuffer::new(3, 2);
-        fb.rgba[0] = [0.5, 0.5, 0.5, 1.0];
+        fb.rgba_mut()[0] = [0.5, 0.5, 0.5, 1.0];
         let path = dir.path().join("a.png");
         write_png(&path, &fb, [0.0, 0.0, 1.0]).unwrap();
         let img = image::open(&path).unwrap().to_rgb8();
