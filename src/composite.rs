@@ -453,9 +453,7 @@ impl FrameBuffer {
     /// size, all unknown if they were not), for a renderer that keeps the
     /// bits true: every pixel it writes a non-clear value into it marks
     /// unknown, every pixel it clears it may mark known.
-    pub(crate) fn pixels_and_known_clear(
-        &mut self,
-    ) -> (&mut [[f32; 4]], &mut [f32], &mut [u64]) {
+    pub(crate) fn pixels_and_known_clear(&mut self) -> (&mut [[f32; 4]], &mut [f32], &mut [u64]) {
         let words = self.width as usize * self.clear_words();
         if self.known_clear.len() != words {
             self.known_clear.clear();

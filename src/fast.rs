@@ -97,6 +97,7 @@ struct BandScratch {
     product: Vec<f64>,
     block_max: Vec<f64>,
     touched: Vec<u64>,
+    batch: Vec<PendingHit>,
     /// The column stride `saturation` and `product` are clean for (every
     /// pixel open, every product 1, the padding closed); 0 when unknown.
     clean_stride: usize,
@@ -136,7 +137,45 @@ struct BandPixels<'a, L: RunTests> {
     /// transmittances (≥ 0) reaches, so lists are only collected.
     cut_below: f64,
     occlusion: bool,
+    /// Hits of the leaf being rendered, computed and not yet stored
+    /// ([`HitBatch`]).
+    batch: HitBatch<'a>,
 }
+
+/// The hits of one leaf, computed and waiting to be stored: a leaf's hit
+/// arithmetic (a chain of about a hundred cycles: square root, division,
+/// `exp`) is done for all its columns before any of its hits goes into a
+/// pixel list, whose branches depend on the hit's values and mispredict
+/// often. Stored at once, the chains of many columns overlap; interleaved,
+/// each mispredict in a store waited for its hit's chain and discarded
+/// the work behind it. A leaf never meets one pixel twice, so storing its
+/// hits later changes nothing it tests (its runs' occlusion tests read
+/// other pixels): the same hits, counters and image.
+///
+/// Used for leaves one run of rows tall (level 8's), whose columns are one
+/// run each: level 8 two threads 0.95, 1920×1080 0.95–0.96, level 6 even
+/// (interleaved A/B, 11 rounds). Taller leaves' runs already hold two full
+/// quads each; batching them too cost +12% instructions (writing every
+/// lane) and level 6 +2–5%, so they store as they go.
+struct HitBatch<'a> {
+    hits: &'a mut [PendingHit],
+    len: usize,
+}
+
+/// One hit in a [`HitBatch`]: band column, row, and the hit's values.
+#[derive(Clone, Copy, Debug, Default)]
+struct PendingHit {
+    cl: u32,
+    row: u32,
+    entry: f64,
+    transmittance: f64,
+    cos_sun: f64,
+}
+
+/// Capacity of a [`HitBatch`] (2 KiB, in L1): room for 16 quads. The
+/// unit tests' build takes 16, so that leaves overflow it mid-leaf often
+/// (`batched_leaves_render_the_classic_image`).
+const BATCH: usize = if cfg!(test) { 16 } else { 64 };
 
 impl<L: RunTests> BandPixels<'_, L> {
     /// The saturation depths of band column `cl`, padding included.
@@ -457,6 +496,7 @@ fn render_band_body<L: RunTests>(
     scratch.touched.clear();
     scratch.touched.resize(columns as usize * words, 0);
     let blocks = h.div_ceil(ROW_LANES);
+    scratch.batch.resize(BATCH, PendingHit::default());
     scratch.block_max.clear();
     scratch
         .block_max
@@ -479,6 +519,10 @@ fn render_band_body<L: RunTests>(
             -1.0
         },
         occlusion: opts.occlusion,
+        batch: HitBatch {
+            hits: &mut scratch.batch,
+            len: 0,
+        },
     };
     let queue = &mut scratch.queue;
     queue.clear();
@@ -740,7 +784,7 @@ fn render_leaf<L: RunTests>(
             let (cos_col, sin_col) = proj.column_lanes(first + cl as u32);
             let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
             let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
-            leaf.render_open_run(px, cl, j, open, (cos_run, sin_run), stats);
+            leaf.render_open_run::<_, true>(px, cl, j, open, (cos_run, sin_run), stats);
             continue;
         }
         // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
@@ -766,10 +810,11 @@ fn render_leaf<L: RunTests>(
             let cos_run: &[f64; ROW_LANES] = cos_col[run.clone()].try_into().unwrap();
             let sin_run: &[f64; ROW_LANES] = sin_col[run].try_into().unwrap();
             let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
-            leaf.render_run(px, cl, j, wanted, (cos_run, sin_run), stats);
+            leaf.render_run::<_, false>(px, cl, j, wanted, (cos_run, sin_run), stats);
             j += ROW_LANES;
         }
     }
+    leaf.store_batch(px, stats);
 }
 
 /// Leaf children of one node whose band rectangle (`cl0..=cl1`, `rows`)
@@ -802,7 +847,9 @@ fn render_leaf_group<L: RunTests>(
         for (leaf, c) in group.iter_mut() {
             stats.spheres_tested += 1;
             if leaf.set_slice(slice, *c, sun_a) {
-                leaf.render_run(px, cl, j, wanted, (cos_run, sin_run), stats);
+                // Stored at once: the group's leaves may meet one pixel,
+                // and each tests what those before it stored.
+                leaf.render_run::<_, false>(px, cl, j, wanted, (cos_run, sin_run), stats);
             }
         }
     }
@@ -869,7 +916,7 @@ impl LeafLanes {
     /// the cheaper test, and the one that fails most under a saturated
     /// front), then [`Self::render_open_run`].
     #[inline(always)]
-    fn render_run<L: RunTests>(
+    fn render_run<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -883,7 +930,7 @@ impl LeafLanes {
             .unwrap();
         let open = wanted & px.tests.open_rows(self.key, sat_run);
         if open != 0 {
-            self.render_open_run(px, cl, j, open, runs, stats);
+            self.render_open_run::<L, BATCHED>(px, cl, j, open, runs, stats);
         }
     }
 
@@ -892,7 +939,7 @@ impl LeafLanes {
     /// than `r` to the centre (seed step 5's discriminant, SIMD compares
     /// over the lanes, [`lanes`]) get their hits ([`Self::render_rows`]).
     #[inline(always)]
-    fn render_open_run<L: RunTests>(
+    fn render_open_run<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -903,7 +950,7 @@ impl LeafLanes {
     ) {
         let g = &self.geo;
         let bits = open & px.tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g);
-        self.render_rows(px, cl, j, bits, (cos_g, sin_g), stats);
+        self.render_rows::<L, BATCHED>(px, cl, j, bits, (cos_g, sin_g), stats);
     }
 
     /// Seed steps 5–7 for the candidate rows `bits` of the run from row
@@ -915,7 +962,7 @@ impl LeafLanes {
     /// still matter is stored in its pixel. Table1, level 1 (one hit a
     /// pixel): the hit arithmetic was 39% of the time in pairs.
     #[inline(always)]
-    fn render_rows<L: RunTests>(
+    fn render_rows<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -924,6 +971,10 @@ impl LeafLanes {
         (cos_g, sin_g): (&[f64; ROW_LANES], &[f64; ROW_LANES]),
         stats: &mut RenderStats,
     ) {
+        if BATCHED && px.batch.len + ROW_LANES > BATCH {
+            // Room for a whole run, each lane written (below).
+            self.store_batch(px, stats);
+        }
         for k0 in (0..ROW_LANES).step_by(4) {
             let half = (bits >> k0) & 0xF;
             if half == 0 {
@@ -933,7 +984,7 @@ impl LeafLanes {
                 // A lone row: the scalar form (the same bits).
                 let k = k0 + half.trailing_zeros() as usize;
                 if let Some(hit) = lanes::hit_row(&self.geo, cos_g[k], sin_g[k]) {
-                    self.store(px, cl, j + k, hit, stats);
+                    self.store::<L, BATCHED>(px, cl, j + k, hit, stats);
                 }
                 continue;
             }
@@ -943,11 +994,27 @@ impl LeafLanes {
                 sin_g[k0..k0 + 4].try_into().unwrap(),
             );
             let mut valid = half & quad.valid;
+            if BATCHED {
+                // Every lane written, the length advanced by the valid
+                // ones: no branch on the hit's values.
+                let batch = &mut px.batch;
+                for k in 0..4 {
+                    batch.hits[batch.len] = PendingHit {
+                        cl: cl as u32,
+                        row: (j + k0 + k) as u32,
+                        entry: quad.entry[k],
+                        transmittance: quad.transmittance[k],
+                        cos_sun: quad.cos_sun[k],
+                    };
+                    batch.len += (valid >> k & 1) as usize;
+                }
+                continue;
+            }
             while valid != 0 {
                 let k = valid.trailing_zeros() as usize;
                 valid &= valid - 1;
                 let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
-                self.store(px, cl, j + k0 + k, hit, stats);
+                self.store::<L, false>(px, cl, j + k0 + k, hit, stats);
             }
         }
     }
@@ -956,7 +1023,7 @@ impl LeafLanes {
     /// column `cl` in its pixel, unless the pixel is saturated in front of
     /// it (seed step 7 with occlusion).
     #[inline(always)]
-    fn store<L: RunTests>(
+    fn store<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -964,6 +1031,18 @@ impl LeafLanes {
         (entry, transmittance, cos_sun): (f64, f64, f64),
         stats: &mut RenderStats,
     ) {
+        if BATCHED {
+            let batch = &mut px.batch;
+            batch.hits[batch.len] = PendingHit {
+                cl: cl as u32,
+                row: row as u32,
+                entry,
+                transmittance,
+                cos_sun,
+            };
+            batch.len += 1;
+            return;
+        }
         stats.hits_computed += 1;
         let hit = Hit {
             entry,
@@ -972,6 +1051,18 @@ impl LeafLanes {
             cos_sun,
         };
         px.insert(cl, row, hit);
+    }
+
+    /// Stores the hits waiting in the batch ([`HitBatch`]), in the order
+    /// they were computed, and empties it.
+    #[inline(always)]
+    fn store_batch<L: RunTests>(&self, px: &mut BandPixels<L>, stats: &mut RenderStats) {
+        for k in 0..px.batch.len {
+            let p = px.batch.hits[k];
+            let hit = (p.entry, p.transmittance, p.cos_sun);
+            self.store::<L, false>(px, p.cl as usize, p.row as usize, hit, stats);
+        }
+        px.batch.len = 0;
     }
 }
 
@@ -1029,3 +1120,49 @@ fn covers_open_pixel<L: RunTests>(
     false
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The table1 scene at level 8, 800×600 (leaves one run tall, their
+    /// hits batched; the test build's batch of 16 is stored mid-leaf
+    /// whenever a leaf has over 8 hits; at smaller sizes level 8's leaves
+    /// go in groups, unbatched): the fast image is the classic one to SPEC
+    /// section 5's tolerance, pixel by pixel, and covers the cloud; without
+    /// occlusion it stores exactly the classic renderer's number of hits.
+    /// A hit lost or stored at the wrong pixel by the batch shows here
+    /// (dropping each batch's last hit fails it).
+    #[test]
+    fn batched_leaves_render_the_classic_image() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let sets = ["cloud.levels=8"].map(String::from);
+        let cfg = crate::config::parse(&text, "table1.yaml", &sets).unwrap();
+        let scene = cfg.scene();
+        let frame = scene.frame(cfg.camera_pose(), 0.0);
+        let (fast, stats) = render(&frame, FastOptions::default());
+        let mut classic = FrameBuffer::new(0, 0);
+        let classic_stats = crate::classic::render_into(&frame, Isa::Detect, &mut classic);
+        // Without occlusion every chord is computed and stored: exactly the
+        // classic renderer's count.
+        let all = FastOptions {
+            occlusion: false,
+            ..FastOptions::default()
+        };
+        let (_, all_stats) = render(&frame, all);
+        assert_eq!(all_stats.hits_computed, classic_stats.hits_computed);
+        let mut covered = 0;
+        for (k, (a, b)) in fast.rgba().iter().zip(classic.rgba()).enumerate() {
+            assert!(
+                (a[3] - b[3]).abs() <= 1e-4,
+                "pixel {k}: alpha {a:?} vs {b:?}"
+            );
+            for ch in 0..3 {
+                assert!((a[ch] - b[ch]).abs() <= 1e-3, "pixel {k}: {a:?} vs {b:?}");
+            }
+            covered += (b[3] > 0.0) as usize;
+        }
+        assert!(covered > 5_000, "the cloud covers {covered} pixels");
+        assert!(stats.hits_computed > 50_000, "{stats:?}");
+    }
+}
