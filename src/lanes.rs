@@ -9,6 +9,9 @@
 //! SSE2 forms or AVX ones (four rows per instruction) for the build of the
 //! hot loops that runs. (An AVX-512 form, one register per run, called out
 //! of line from the baseline build, measured no faster and was dropped.)
+//! The hit arithmetic on lanes ([`hit_pair`], [`RunTests::hit_quad`]) is
+//! written once, in `hit_lanes!`, over per-width primitives, so the SSE2
+//! pair and the AVX quad cannot drift apart.
 
 use crate::camera::ROW_LANES;
 
@@ -166,7 +169,7 @@ impl RunTests for AvxTests {
 #[cfg(target_arch = "x86_64")]
 mod avx {
     use super::{HitQuad, Quad, Run, SliceSphere};
-    use crate::composite::{EXP2_64THS, EXP_NEG_CONSTANTS as K};
+    use crate::composite::EXP2_64THS;
     use std::arch::x86_64::*;
 
     /// Rows `k .. k + 4` of a run in one unaligned load (`_mm256_set_pd`
@@ -230,14 +233,6 @@ mod avx {
         bits
     }
 
-    /// `a` where `mask` (all ones or all zeros per lane, as compares
-    /// give), else `b`.
-    #[inline]
-    #[target_feature(enable = "avx")]
-    fn select(mask: __m256d, a: __m256d, b: __m256d) -> __m256d {
-        _mm256_blendv_pd(b, a, mask)
-    }
-
     /// The four lanes of a register.
     #[inline]
     #[target_feature(enable = "avx")]
@@ -250,100 +245,99 @@ mod avx {
     }
 
     /// [`super::hit_row`] in four lanes: every step is the scalar one's
-    /// (and the SSE2 pair's), so every lane has the same bits. Rows whose
-    /// run tests passed are usually consecutive, and the hit's arithmetic
-    /// is one long dependent chain (square root, division, `exp`), so four
-    /// lanes of it cost about what two did: a run of eight open rows is
-    /// two quads instead of four pairs.
+    /// (and the SSE2 pair's, from the same `hit_lanes!` body), so every
+    /// lane has the same bits. Rows whose run tests passed are usually
+    /// consecutive, and the hit's arithmetic is one long dependent chain
+    /// (square root, division, `exp`), so four lanes of it cost about what
+    /// two did: a run of eight open rows is two quads instead of four
+    /// pairs.
     #[inline]
     #[target_feature(enable = "avx,avx2")]
     pub fn hit_quad(s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
-        let set = _mm256_set1_pd;
-        let zero = _mm256_setzero_pd();
-        let one = set(1.0);
         // SAFETY (both loads): each reference is 4 contiguous initialised
         // f64, the 32 bytes read; `loadu` has no alignment requirement.
         let cg = unsafe { _mm256_loadu_pd(cos_g.as_ptr()) };
         let sg = unsafe { _mm256_loadu_pd(sin_g.as_ptr()) };
-        let (a, b) = (set(s.a), set(s.b));
-        // Nearest approach and offset (as `hit_row`).
-        let p = _mm256_add_pd(_mm256_mul_pd(a, cg), _mm256_mul_pd(b, sg));
-        let e = _mm256_sub_pd(_mm256_mul_pd(a, sg), _mm256_mul_pd(b, cg));
-        let h2 = _mm256_add_pd(set(s.d2), _mm256_mul_pd(e, e));
-        // The stable chord (`composite::chord`): both roots from the one
-        // without cancellation, chosen by the sign of p.
-        let disc = _mm256_sub_pd(set(s.r2), h2);
-        let meets = _mm256_cmp_pd::<_CMP_GT_OQ>(disc, zero);
-        let sq = _mm256_sqrt_pd(disc);
-        let forward = _mm256_cmp_pd::<_CMP_GT_OQ>(p, zero);
-        let far = select(forward, _mm256_add_pd(p, sq), _mm256_sub_pd(p, sq));
-        let near = _mm256_div_pd(set(s.q), far);
-        let l1 = select(forward, near, far);
-        let l2 = select(forward, far, near);
-        let in_front = _mm256_cmp_pd::<_CMP_GT_OQ>(l2, zero);
-        let valid = _mm256_movemask_pd(_mm256_and_pd(meets, in_front)) as u32;
-        // max(l1, 0): the second operand (+0) where l1 is NaN or ≤ 0, as
-        // `_mm_max_pd` and the scalar select.
-        let entry = _mm256_max_pd(l1, zero);
-        // Sun cosine at the entry point.
-        let w_sun = _mm256_add_pd(
-            _mm256_mul_pd(cg, set(s.sun_a)),
-            _mm256_mul_pd(sg, set(s.sun_y)),
-        );
-        let cos_sun = _mm256_mul_pd(
-            _mm256_sub_pd(_mm256_mul_pd(entry, w_sun), set(s.c_sun)),
-            set(s.inv_r),
-        );
-        // exp(−σ (exit − entry)) as `composite::exp_neg`.
-        let x = _mm256_mul_pd(set(s.sigma), _mm256_sub_pd(l2, entry));
-        let y = _mm256_sub_pd(zero, _mm256_min_pd(_mm256_max_pd(x, zero), set(708.0)));
-        let t = _mm256_add_pd(_mm256_mul_pd(y, set(K.inv_ln2_64)), set(K.round));
-        let m_f = _mm256_sub_pd(t, set(K.round));
-        let m = _mm256_sub_epi64(
-            _mm256_castpd_si256(t),
-            _mm256_set1_epi64x(K.round.to_bits() as i64),
-        );
-        let r = _mm256_sub_pd(
-            _mm256_sub_pd(y, _mm256_mul_pd(m_f, set(K.ln2_64_hi))),
-            _mm256_mul_pd(m_f, set(K.ln2_64_lo)),
-        );
-        let r2 = _mm256_mul_pd(r, r);
-        let poly = _mm256_add_pd(
-            _mm256_add_pd(one, r),
-            _mm256_mul_pd(
-                r2,
-                _mm256_add_pd(
-                    _mm256_add_pd(set(0.5), _mm256_mul_pd(r, set(1.0 / 6.0))),
-                    _mm256_mul_pd(
-                        r2,
-                        _mm256_add_pd(set(1.0 / 24.0), _mm256_mul_pd(r, set(1.0 / 120.0))),
-                    ),
-                ),
-            ),
-        );
-        // 2^floor(m/64): m + 2^22 is positive and a multiple of 64 away
-        // from m, so a logical shift gives floor(m/64) + 2^16.
-        let k = _mm256_srli_epi64::<6>(_mm256_add_epi64(m, _mm256_set1_epi64x(1 << 22)));
-        let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_add_epi64(
-            k,
-            _mm256_set1_epi64x(1023 - (1 << 16)),
-        )));
-        let index = _mm256_and_si256(m, _mm256_set1_epi64x(63));
-        let table: &[f64; 64] = &EXP2_64THS;
-        // SAFETY: every index is in 0..64 (masked just above) and `table`
-        // is a live reference to 64 f64, so each of the four 8-byte reads
-        // (index × scale 8) is in bounds; AVX2 is enabled here.
-        let table = unsafe { _mm256_i64gather_pd::<8>(table.as_ptr(), index) };
-        let base = _mm256_mul_pd(_mm256_mul_pd(table, poly), scale);
-        // T' = T·f + 1 − f with f = 1 − h/r (`composite::make_hit`).
-        let f = _mm256_sub_pd(one, _mm256_mul_pd(_mm256_sqrt_pd(h2), set(s.inv_r)));
-        let tp = _mm256_sub_pd(_mm256_add_pd(_mm256_mul_pd(base, f), one), f);
+        let (valid, entry, tp, cos_sun) = super::hit_lanes!(s, cg, sg);
         HitQuad {
             valid,
             entry: lanes(entry),
             transmittance: lanes(tp),
             cos_sun: lanes(cos_sun),
         }
+    }
+
+    // The primitives of `hit_lanes!` on four f64 lanes: per lane the
+    // scalar code's IEEE operation (compares ordered and quiet: false on
+    // NaN, as Rust's `>`).
+    type V = __m256d;
+    type I = __m256i;
+    super::lane_ops!(
+        "avx",
+        add = _mm256_add_pd,
+        sub = _mm256_sub_pd,
+        mul = _mm256_mul_pd,
+        div = _mm256_div_pd,
+        max = _mm256_max_pd,
+        min = _mm256_min_pd
+    );
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn splat(x: f64) -> V {
+        _mm256_set1_pd(x)
+    }
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn sqrt(a: V) -> V {
+        _mm256_sqrt_pd(a)
+    }
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn gt(a: V, b: V) -> V {
+        _mm256_cmp_pd::<_CMP_GT_OQ>(a, b)
+    }
+    /// Bit k: lane k of `a & b` has its sign bit set.
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn mask_and(a: V, b: V) -> u32 {
+        _mm256_movemask_pd(_mm256_and_pd(a, b)) as u32
+    }
+    /// `a` where `mask` (all ones or all zeros per lane, as compares
+    /// give), else `b`.
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn select(mask: V, a: V, b: V) -> V {
+        _mm256_blendv_pd(b, a, mask)
+    }
+    /// The lanes' bits minus `k`'s, as 64-bit integers.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn bits_minus(a: V, k: f64) -> I {
+        _mm256_sub_epi64(
+            _mm256_castpd_si256(a),
+            _mm256_set1_epi64x(k.to_bits() as i64),
+        )
+    }
+    /// `2^floor(m/64)` per lane (`composite::exp_neg`'s scale): m + 2^22
+    /// is positive and a multiple of 64 away from m, so a logical shift
+    /// gives floor(m/64) + 2^16.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn exp2_floor_64th(m: I) -> V {
+        let k = _mm256_srli_epi64::<6>(_mm256_add_epi64(m, _mm256_set1_epi64x(1 << 22)));
+        let e = _mm256_add_epi64(k, _mm256_set1_epi64x(1023 - (1 << 16)));
+        _mm256_castsi256_pd(_mm256_slli_epi64::<52>(e))
+    }
+    /// `EXP2_64THS[m & 63]` per lane.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn exp2_table(m: I) -> V {
+        let index = _mm256_and_si256(m, _mm256_set1_epi64x(63));
+        let table: &[f64; 64] = &EXP2_64THS;
+        // SAFETY: every index is in 0..64 (masked just above) and `table`
+        // is a live reference to 64 f64, so each of the four 8-byte reads
+        // (index × scale 8) is in bounds; AVX2 is enabled here.
+        unsafe { _mm256_i64gather_pd::<8>(table.as_ptr(), index) }
     }
 }
 
@@ -421,6 +415,87 @@ pub fn hit_pair(s: &SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> HitPair {
     portable::hit_pair(s, cos_g, sin_g)
 }
 
+/// Two-operand primitives of `hit_lanes!` over the invoking module's
+/// vector type `V`: `name = intrinsic`, each built for `$feature`.
+macro_rules! lane_ops {
+    ($feature:literal, $($name:ident = $intrinsic:ident),*) => {
+        $(
+            #[inline]
+            #[target_feature(enable = $feature)]
+            fn $name(a: V, b: V) -> V {
+                $intrinsic(a, b)
+            }
+        )*
+    };
+}
+use lane_ops;
+
+/// The hit arithmetic of [`hit_row`] on SIMD lanes, written once for
+/// both widths: `$cg`, `$sg` are the rays' direction lanes, and the
+/// primitives (`splat`, `add`, `sub`, `mul`, `div`, `sqrt`, `max`, `min`,
+/// `gt`, `mask_and`, `select`, `bits_minus`, `exp2_floor_64th`,
+/// `exp2_table`) are those of the module that invokes it (SSE2 pairs, AVX
+/// quads), each the scalar code's IEEE operation per lane, in the same
+/// order, so every lane has the scalar bits. Gives
+/// `(valid mask, entry, T', sun cosine)`.
+macro_rules! hit_lanes {
+    ($s:expr, $cg:expr, $sg:expr) => {{
+        let (s, cg, sg) = ($s, $cg, $sg);
+        let zero = splat(0.0);
+        let one = splat(1.0);
+        let (a, b) = (splat(s.a), splat(s.b));
+        // Nearest approach and offset (as `hit_row`).
+        let p = add(mul(a, cg), mul(b, sg));
+        let e = sub(mul(a, sg), mul(b, cg));
+        let h2 = add(splat(s.d2), mul(e, e));
+        // The stable chord (`composite::chord`): both roots from the one
+        // without cancellation, chosen by the sign of p.
+        let disc = sub(splat(s.r2), h2);
+        let meets = gt(disc, zero);
+        let sq = sqrt(disc);
+        let forward = gt(p, zero);
+        let far = select(forward, add(p, sq), sub(p, sq));
+        let near = div(splat(s.q), far);
+        let l1 = select(forward, near, far);
+        let l2 = select(forward, far, near);
+        let valid = mask_and(meets, gt(l2, zero));
+        // max(l1, 0): the second operand (+0) where l1 is NaN or ≤ 0, as
+        // the scalar select.
+        let entry = max(l1, zero);
+        // Sun cosine at the entry point.
+        let w_sun = add(mul(cg, splat(s.sun_a)), mul(sg, splat(s.sun_y)));
+        let cos_sun = mul(sub(mul(entry, w_sun), splat(s.c_sun)), splat(s.inv_r));
+        // exp(−σ (exit − entry)) as `composite::exp_neg`.
+        let k = crate::composite::EXP_NEG_CONSTANTS;
+        let x = mul(splat(s.sigma), sub(l2, entry));
+        let y = sub(zero, min(max(x, zero), splat(708.0)));
+        let t = add(mul(y, splat(k.inv_ln2_64)), splat(k.round));
+        let m_f = sub(t, splat(k.round));
+        let m = bits_minus(t, k.round);
+        let r = sub(
+            sub(y, mul(m_f, splat(k.ln2_64_hi))),
+            mul(m_f, splat(k.ln2_64_lo)),
+        );
+        let r2 = mul(r, r);
+        let poly = add(
+            add(one, r),
+            mul(
+                r2,
+                add(
+                    add(splat(0.5), mul(r, splat(1.0 / 6.0))),
+                    mul(r2, add(splat(1.0 / 24.0), mul(r, splat(1.0 / 120.0)))),
+                ),
+            ),
+        );
+        let base = mul(mul(exp2_table(m), poly), exp2_floor_64th(m));
+        // T' = T·f + 1 − f with f = 1 − h/r (`composite::make_hit`).
+        let f = sub(one, mul(sqrt(h2), splat(s.inv_r)));
+        let tp = sub(add(mul(base, f), one), f);
+        (valid, entry, tp, cos_sun)
+    }};
+}
+use hit_lanes;
+
 /// The plain-Rust forms (the reference, and the code on other targets).
 #[cfg_attr(all(target_arch = "x86_64", target_feature = "sse2"), allow(dead_code))]
 mod portable {
@@ -478,7 +553,7 @@ mod portable {
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 mod sse2 {
     use super::{HitPair, Run, SliceSphere};
-    use crate::composite::{EXP2_64THS, EXP_NEG_CONSTANTS as K};
+    use crate::composite::EXP2_64THS;
     use std::arch::x86_64::*;
 
     #[inline]
@@ -528,96 +603,80 @@ mod sse2 {
         bits
     }
 
-    /// `a` where `mask`, else `b`.
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    fn select(mask: __m128d, a: __m128d, b: __m128d) -> __m128d {
-        _mm_or_pd(_mm_and_pd(mask, a), _mm_andnot_pd(mask, b))
-    }
-
-    /// [`super::hit_row`] in two lanes; every step is the scalar one's.
+    /// [`super::hit_row`] in two lanes; every step is the scalar one's
+    /// (the `hit_lanes!` body, shared with the AVX quad).
     #[inline]
     #[target_feature(enable = "sse2")]
     pub fn hit_pair(s: &SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> HitPair {
-        let set = _mm_set1_pd;
-        let zero = _mm_setzero_pd();
-        let one = set(1.0);
         let cg = _mm_set_pd(cos_g[1], cos_g[0]);
         let sg = _mm_set_pd(sin_g[1], sin_g[0]);
-        let (a, b) = (set(s.a), set(s.b));
-        // Nearest approach and offset (as `hit_row`).
-        let p = _mm_add_pd(_mm_mul_pd(a, cg), _mm_mul_pd(b, sg));
-        let e = _mm_sub_pd(_mm_mul_pd(a, sg), _mm_mul_pd(b, cg));
-        let h2 = _mm_add_pd(set(s.d2), _mm_mul_pd(e, e));
-        // The stable chord (`composite::chord`): both roots from the one
-        // without cancellation, chosen by the sign of p.
-        let disc = _mm_sub_pd(set(s.r2), h2);
-        let meets = _mm_cmpgt_pd(disc, zero);
-        let sq = _mm_sqrt_pd(disc);
-        let forward = _mm_cmpgt_pd(p, zero);
-        let far = select(forward, _mm_add_pd(p, sq), _mm_sub_pd(p, sq));
-        let near = _mm_div_pd(set(s.q), far);
-        let l1 = select(forward, near, far);
-        let l2 = select(forward, far, near);
-        let in_front = _mm_cmpgt_pd(l2, zero);
-        let valid = _mm_movemask_pd(_mm_and_pd(meets, in_front)) as u32;
-        let entry = _mm_max_pd(l1, zero);
-        // Sun cosine at the entry point.
-        let w_sun = _mm_add_pd(_mm_mul_pd(cg, set(s.sun_a)), _mm_mul_pd(sg, set(s.sun_y)));
-        let cos_sun = _mm_mul_pd(
-            _mm_sub_pd(_mm_mul_pd(entry, w_sun), set(s.c_sun)),
-            set(s.inv_r),
-        );
-        // exp(−σ (exit − entry)) as `composite::exp_neg`.
-        let x = _mm_mul_pd(set(s.sigma), _mm_sub_pd(l2, entry));
-        let y = _mm_sub_pd(zero, _mm_min_pd(_mm_max_pd(x, zero), set(708.0)));
-        let t = _mm_add_pd(_mm_mul_pd(y, set(K.inv_ln2_64)), set(K.round));
-        let m_f = _mm_sub_pd(t, set(K.round));
-        let m = _mm_sub_epi64(
-            _mm_castpd_si128(t),
-            _mm_set1_epi64x(K.round.to_bits() as i64),
-        );
-        let r = _mm_sub_pd(
-            _mm_sub_pd(y, _mm_mul_pd(m_f, set(K.ln2_64_hi))),
-            _mm_mul_pd(m_f, set(K.ln2_64_lo)),
-        );
-        let r2 = _mm_mul_pd(r, r);
-        let poly = _mm_add_pd(
-            _mm_add_pd(one, r),
-            _mm_mul_pd(
-                r2,
-                _mm_add_pd(
-                    _mm_add_pd(set(0.5), _mm_mul_pd(r, set(1.0 / 6.0))),
-                    _mm_mul_pd(
-                        r2,
-                        _mm_add_pd(set(1.0 / 24.0), _mm_mul_pd(r, set(1.0 / 120.0))),
-                    ),
-                ),
-            ),
-        );
-        // 2^floor(m/64): m + 2^22 is positive and a multiple of 64 away
-        // from m, so a logical shift gives floor(m/64) + 2^16.
-        let k = _mm_srli_epi64(_mm_add_epi64(m, _mm_set1_epi64x(1 << 22)), 6);
-        let scale = _mm_castsi128_pd(_mm_slli_epi64(
-            _mm_add_epi64(k, _mm_set1_epi64x(1023 - (1 << 16))),
-            52,
-        ));
-        let m0 = _mm_cvtsi128_si64(m);
-        let m1 = _mm_cvtsi128_si64(_mm_unpackhi_epi64(m, m));
-        let table = _mm_set_pd(
-            EXP2_64THS[(m1 & 63) as usize],
-            EXP2_64THS[(m0 & 63) as usize],
-        );
-        let base = _mm_mul_pd(_mm_mul_pd(table, poly), scale);
-        // T' = T·f + 1 − f with f = 1 − h/r (`composite::make_hit`).
-        let f = _mm_sub_pd(one, _mm_mul_pd(_mm_sqrt_pd(h2), set(s.inv_r)));
-        let tp = _mm_sub_pd(_mm_add_pd(_mm_mul_pd(base, f), one), f);
+        let (valid, entry, tp, cos_sun) = super::hit_lanes!(s, cg, sg);
         HitPair {
             valid,
             entry: lanes(entry),
             transmittance: lanes(tp),
             cos_sun: lanes(cos_sun),
         }
+    }
+
+    // The primitives of `hit_lanes!` on two f64 lanes (as the AVX ones).
+    type V = __m128d;
+    type I = __m128i;
+    super::lane_ops!(
+        "sse2",
+        add = _mm_add_pd,
+        sub = _mm_sub_pd,
+        mul = _mm_mul_pd,
+        div = _mm_div_pd,
+        max = _mm_max_pd,
+        min = _mm_min_pd
+    );
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn splat(x: f64) -> V {
+        _mm_set1_pd(x)
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn sqrt(a: V) -> V {
+        _mm_sqrt_pd(a)
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn gt(a: V, b: V) -> V {
+        _mm_cmpgt_pd(a, b)
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn mask_and(a: V, b: V) -> u32 {
+        _mm_movemask_pd(_mm_and_pd(a, b)) as u32
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn select(mask: V, a: V, b: V) -> V {
+        _mm_or_pd(_mm_and_pd(mask, a), _mm_andnot_pd(mask, b))
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn bits_minus(a: V, k: f64) -> I {
+        _mm_sub_epi64(_mm_castpd_si128(a), _mm_set1_epi64x(k.to_bits() as i64))
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn exp2_floor_64th(m: I) -> V {
+        let k = _mm_srli_epi64::<6>(_mm_add_epi64(m, _mm_set1_epi64x(1 << 22)));
+        let e = _mm_add_epi64(k, _mm_set1_epi64x(1023 - (1 << 16)));
+        _mm_castsi128_pd(_mm_slli_epi64::<52>(e))
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn exp2_table(m: I) -> V {
+        let m0 = _mm_cvtsi128_si64(m);
+        let m1 = _mm_cvtsi128_si64(_mm_unpackhi_epi64(m, m));
+        _mm_set_pd(
+            EXP2_64THS[(m1 & 63) as usize],
+            EXP2_64THS[(m0 & 63) as usize],
+        )
     }
 
     /// The two lanes of a register (no pointers).
