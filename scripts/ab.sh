@@ -9,7 +9,7 @@
 # binaries; a binary against itself reads 0.86–1.12 when the host is busy.
 #
 #   scripts/ab.sh A B [ROUNDS] [SCENE...]
-#   scenes: l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t (default: all)
+#   scenes: l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t (default: all), l6_1t hd_1t
 #
 # To compare a build option of one binary, wrap it, e.g.
 #   printf '#!/bin/sh\nexec %s "$@" --isa baseline\n' "$PWD/target/release/cloudslice" > /tmp/base
@@ -25,6 +25,8 @@ for name in "${scenes[@]}"; do
     l6_2t) args=(--levels 6 --threads 2);;
     l8_2t) args=(--levels 8 --threads 2);;
     l8_1t) args=(--levels 8 --threads 1);;
+    l6_1t) args=(--levels 6 --threads 1);;
+    hd_1t) args=(--levels 8 --threads 1 --set image.width=1920 --set image.height=1080);;
     l10_2t) args=(--levels 10 --threads 2);;
     lod_2t) args=(--levels 10 --threads 2 --set render.lod_pixel_fraction=8);;
     hd_2t) args=(--levels 8 --threads 2 --set image.width=1920 --set image.height=1080);;
