@@ -28,7 +28,7 @@
 //!    list is cut after the saturating hit, and a subtree whose entry bound
 //!    `|c| − R` lies beyond the saturation depth of every pixel under its
 //!    bounding rectangle is dropped whole. Nodes are visited best first
-//!    (a priority queue on the entry bound), so that the front saturates
+//!    (a bucket queue on the entry bound, `BucketQueue`), so that the front saturates
 //!    pixels before what lies behind is reached; depth first, nearest child
 //!    first, computed 1.5× the hits (table1 level 8: 0.71 M against
 //!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
@@ -52,7 +52,6 @@ use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
 use std::cmp::Reverse;
-use std::collections::BinaryHeap;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Tuning of the fast renderer. Neither field changes the image.
@@ -90,8 +89,8 @@ const EXACT_ROWS_ABOVE: u32 = 64;
 /// are column-major within the band (`column * H + row`).
 #[derive(Default)]
 struct BandScratch {
-    queue: BinaryHeap<Reverse<u128>>,
-    pending: Vec<(u32, Sphere)>,
+    queue: BucketQueue,
+    pending: Vec<(f64, u32, Sphere)>,
     hits: Vec<Vec<Hit>>,
     saturation: Vec<f64>,
     product: Vec<f64>,
@@ -274,6 +273,81 @@ struct BandTarget<'a> {
     /// The band's columns of the frame's known-clear bits
     /// ([`FrameBuffer`]): `words` u64 a column, as `touched`.
     known_clear: &'a mut [u64],
+}
+
+/// Buckets of a [`BucketQueue`] over the roots' key range.
+const QUEUE_BUCKETS: usize = 4096;
+
+/// The best-first queue of a band's descent: arena slots by entry bound,
+/// in buckets of 1/4096 of the roots' key range (table1: 0.5 m, against
+/// level 9 nodes of ~8 m radius), last in first out within a bucket.
+/// Keys never fall below the last one taken (a child's bound sphere lies
+/// in its parent's, so its entry bound is not nearer), so a cursor walks
+/// the buckets once per band: a push and a pop are a few instructions,
+/// where the binary heap's sifts were ~13% of level 10's time and
+/// mispredicted. Within a bucket the order is not by key, which changes
+/// only which hits get computed (the image does not depend on the order:
+/// occlusion culls only what is behind a saturated front), and is the
+/// same on every run.
+#[derive(Default)]
+struct BucketQueue {
+    /// Per bucket: its last pushed slot + 1 (0: empty).
+    head: Vec<u32>,
+    /// Per slot: the slot pushed into its bucket before it + 1 (0: none).
+    next: Vec<u32>,
+    /// Key of bucket 0's start, and buckets per unit of key.
+    origin: f64,
+    scale: f64,
+    /// No bucket below this one holds a slot.
+    cursor: usize,
+}
+
+impl BucketQueue {
+    /// Empties the queue for keys from `near` to `far`.
+    fn reset(&mut self, near: f64, far: f64) {
+        self.head.clear();
+        self.head.resize(QUEUE_BUCKETS, 0);
+        self.next.clear();
+        self.origin = if near.is_finite() { near } else { 0.0 };
+        let span = far - self.origin;
+        self.scale = if span > 0.0 {
+            (QUEUE_BUCKETS - 1) as f64 / span
+        } else {
+            0.0
+        };
+        self.cursor = 0;
+    }
+
+    /// Adds `slot` (the next slot: slots are pushed in order 0, 1, …)
+    /// with entry bound `key`.
+    #[inline]
+    fn push(&mut self, key: f64, slot: u32) {
+        debug_assert_eq!(slot as usize, self.next.len());
+        // Clamped into the range, and never behind the cursor (which a
+        // key at or beyond the last one taken cannot be, but rounding
+        // must not lose a slot).
+        let b = (((key - self.origin) * self.scale) as usize).clamp(self.cursor, QUEUE_BUCKETS - 1);
+        self.next.push(self.head[b]);
+        self.head[b] = slot + 1;
+    }
+
+    /// The slot of least bucket, last pushed first; `None` when empty
+    /// (the cursor then rests on the last bucket, where later pushes go).
+    #[inline]
+    fn pop(&mut self) -> Option<u32> {
+        loop {
+            let top = self.head[self.cursor];
+            if top != 0 {
+                let slot = top - 1;
+                self.head[self.cursor] = self.next[slot as usize];
+                return Some(slot);
+            }
+            if self.cursor == QUEUE_BUCKETS - 1 {
+                return None;
+            }
+            self.cursor += 1;
+        }
+    }
 }
 
 /// Whether a sphere of centre `c` and bound `r` meets at least one slice
@@ -524,23 +598,25 @@ fn render_band_body<L: RunTests>(
             len: 0,
         },
     };
+    // The queue's keys range over the roots' bounds: from the nearest
+    // entry bound to the farthest exit.
+    let (mut near, mut far) = (f64::INFINITY, 0.0f64);
+    for cloud in frame.clouds.iter() {
+        near = near.min(entry_bound(&cloud.root));
+        far = far.max(cloud.root.center.length() + cloud.root.bound());
+    }
     let queue = &mut scratch.queue;
-    queue.clear();
+    queue.reset(near, far);
     let pending = &mut scratch.pending;
     pending.clear();
-    // The queue holds the entry bound's bits over the arena slot in one
-    // u128 (one branch-free compare; a tuple's took 2% of level 10):
-    // entry bounds are never negative, so their bit patterns order as the
-    // values do, and slots (push order, the same on every run) break ties.
-    let enqueue = |queue: &mut BinaryHeap<Reverse<u128>>,
-                   pending: &mut Vec<(u32, Sphere)>,
-                   cloud: u32,
-                   s: Sphere| {
-        queue.push(Reverse(
-            ((entry_bound(&s).to_bits() as u128) << 64) | pending.len() as u128,
-        ));
-        pending.push((cloud, s));
-    };
+    // The queue holds arena slots by their entry bound (`BucketQueue`);
+    // the arena the node, its cloud and the bound.
+    let enqueue =
+        |queue: &mut BucketQueue, pending: &mut Vec<(f64, u32, Sphere)>, cloud: u32, s: Sphere| {
+            let key = entry_bound(&s);
+            queue.push(key, pending.len() as u32);
+            pending.push((key, cloud, s));
+        };
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
@@ -551,9 +627,8 @@ fn render_band_body<L: RunTests>(
     // nodes: their order matters more than the queue's cost (instructions,
     // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
     let queued_leaf_angle = 4.0 * proj.pixel_angle();
-    while let Some(Reverse(entry)) = queue.pop() {
-        let (key_bits, slot) = ((entry >> 64) as u64, entry as u64);
-        let (cloud, s) = pending[slot as usize];
+    while let Some(slot) = queue.pop() {
+        let (key, cloud, s) = pending[slot as usize];
         let ci = cloud as usize;
         let band = Band {
             frame,
@@ -562,8 +637,6 @@ fn render_band_body<L: RunTests>(
             sun,
             cloud: ci,
         };
-        // The queue's key is the entry bound itself (see `enqueue`).
-        let key = f64::from_bits(key_bits);
         let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &s, key) else {
             continue;
         };
@@ -1123,6 +1196,39 @@ fn covers_open_pixel<L: RunTests>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every slot pushed comes out once, by bucket (keys of one bucket in
+    /// push order reversed), keys out of range at the ends, a key behind
+    /// the cursor at the cursor; a reset empties it; a range of one key
+    /// keeps everything in bucket 0.
+    #[test]
+    fn bucket_queue_takes_slots_by_bucket() {
+        let mut q = BucketQueue::default();
+        q.reset(100.0, 100.0 + (QUEUE_BUCKETS - 1) as f64);
+        // One bucket a unit of key: 103.2 and 103.7 share bucket 3.
+        let keys = [103.2, 150.0, 103.7, 50.0, 1e9, 101.0];
+        for (slot, &k) in keys.iter().enumerate() {
+            q.push(k, slot as u32);
+        }
+        let mut taken = vec![q.pop().unwrap(), q.pop().unwrap()];
+        // The cursor is at bucket 1 now (slot 5, then the key below the
+        // range: 50 went to bucket 0 and came first).
+        assert_eq!(taken, [3, 5]);
+        q.push(10.0, 6); // behind the cursor: taken next
+        while let Some(slot) = q.pop() {
+            taken.push(slot);
+        }
+        assert_eq!(taken, [3, 5, 6, 2, 0, 1, 4]);
+        // Emptied, it still takes pushes (into its last bucket).
+        q.push(120.0, 7);
+        assert_eq!((q.pop(), q.pop()), (Some(7), None));
+        q.reset(5.0, 5.0);
+        assert_eq!(q.pop(), None);
+        q.reset(5.0, 5.0);
+        q.push(5.0, 0);
+        q.push(7.0, 1);
+        assert_eq!((q.pop(), q.pop(), q.pop()), (Some(1), Some(0), None));
+    }
 
     /// The table1 scene at level 8, 800×600 (leaves one run tall, their
     /// hits batched; the test build's batch of 16 is stored mid-leaf
