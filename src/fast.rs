@@ -19,7 +19,8 @@
 //!    candidate row the chord by the stable seed eq. 5 (step 5) with the
 //!    direction tables of seed step 6, four rows at a time
 //!    ([`RunTests::hit_quad`]). The hit goes into the pixel's list (step 7,
-//!    see 3).
+//!    see 3); a sphere one run tall computes all its columns' hits before
+//!    storing them (`HitBatch`), so that their arithmetic overlaps.
 //! 3. Occlusion, exact: each pixel knows the *saturation depth* of the hits
 //!    it holds, the entry of the hit at which its sorted list first brings
 //!    `Π T'` to `min_transmittance` (SPEC section 4 step 7). A hit entering
@@ -28,8 +29,10 @@
 //!    list is cut after the saturating hit, and a subtree whose entry bound
 //!    `|c| − R` lies beyond the saturation depth of every pixel under its
 //!    bounding rectangle is dropped whole. Nodes are visited best first
-//!    (a bucket queue on the entry bound, `BucketQueue`), so that the front saturates
-//!    pixels before what lies behind is reached; depth first, nearest child
+//!    (a bucket queue on the entry bound, `BucketQueue`), so that the
+//!    front saturates pixels before what lies behind is reached (the
+//!    order changes which hits are computed, never the image); depth
+//!    first, nearest child
 //!    first, computed 1.5× the hits (table1 level 8: 0.71 M against
 //!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
 //!    node's leaf children under 4 px are rendered when it is taken,
@@ -39,7 +42,9 @@
 //!    a rectangle and cull scan of their own (`render_leaf_group`; level
 //!    10 −15%). The final image is that of the full sort.
 //! 4. Each pixel's list is composited front to back at the end of the band,
-//!    straight into the band's columns of the frame buffer.
+//!    straight into the band's columns of the frame buffer; pixels no
+//!    sphere met are cleared unless the buffer knows them clear
+//!    ([`FrameBuffer`]).
 //!
 //! Bands are taken costliest first (by the last frame's band times,
 //! [`BandSchedule`]), one task per thread pulling the next.
