@@ -95,7 +95,6 @@ const EXACT_ROWS_ABOVE: u32 = 64;
 #[derive(Default)]
 struct BandScratch {
     queue: BucketQueue,
-    pending: Vec<(f64, u32, Sphere)>,
     hits: Vec<Vec<Hit>>,
     saturation: Vec<f64>,
     product: Vec<f64>,
@@ -283,28 +282,39 @@ struct BandTarget<'a> {
 /// Buckets of a [`BucketQueue`] over the roots' key range.
 const QUEUE_BUCKETS: usize = 4096;
 
-/// The best-first queue of a band's descent: arena slots by entry bound,
-/// in buckets of 1/4096 of the roots' key range (table1: 0.5 m, against
-/// level 9 nodes of ~8 m radius), last in first out within a bucket.
-/// Keys never fall below the last one taken (a child's bound sphere lies
-/// in its parent's, so its entry bound is not nearer), so a cursor walks
-/// the buckets once per band: a push and a pop are a few instructions,
-/// where the binary heap's sifts were ~13% of level 10's time and
-/// mispredicted. Within a bucket the order is not by key, which changes
-/// only which hits get computed (the image does not depend on the order:
-/// occlusion culls only what is behind a saturated front), and is the
-/// same on every run.
+/// The best-first queue of a band's descent: nodes (sphere and cloud) by
+/// entry bound, in buckets of 1/4096 of the roots' key range (table1:
+/// 0.5 m, against level 9 nodes of ~8 m radius), last in first out within
+/// a bucket. Keys never fall below the last one taken (a child's bound
+/// sphere lies in its parent's, so its entry bound is not nearer), so a
+/// cursor walks the buckets once per band: a push and a pop are a few
+/// instructions, where the binary heap's sifts were ~13% of level 10's
+/// time and mispredicted. Within a bucket the order is not by key, which
+/// changes only which hits get computed (the image does not depend on the
+/// order: occlusion culls only what is behind a saturated front), and is
+/// the same on every run. Nodes stay in one arena for the band (56 bytes
+/// each, the bucket links in the sphere's padding; the key is recomputed
+/// when a node is taken: storing it put level 10's peak memory 5 MiB up).
 #[derive(Default)]
 struct BucketQueue {
-    /// Per bucket: its last pushed slot + 1 (0: empty).
+    /// Per bucket: its last pushed node + 1 (0: empty).
     head: Vec<u32>,
-    /// Per slot: the slot pushed into its bucket before it + 1 (0: none).
-    next: Vec<u32>,
+    /// Every node pushed this band, with its bucket link.
+    nodes: Vec<QueuedNode>,
     /// Key of bucket 0's start, and buckets per unit of key.
     origin: f64,
     scale: f64,
-    /// No bucket below this one holds a slot.
+    /// No bucket below this one holds a node.
     cursor: usize,
+}
+
+/// A node in a [`BucketQueue`].
+#[derive(Clone, Copy)]
+struct QueuedNode {
+    sphere: Sphere,
+    cloud: u32,
+    /// The node pushed into its bucket before it + 1 (0: none).
+    next: u32,
 }
 
 impl BucketQueue {
@@ -312,7 +322,7 @@ impl BucketQueue {
     fn reset(&mut self, near: f64, far: f64) {
         self.head.clear();
         self.head.resize(QUEUE_BUCKETS, 0);
-        self.next.clear();
+        self.nodes.clear();
         self.origin = if near.is_finite() { near } else { 0.0 };
         let span = far - self.origin;
         self.scale = if span > 0.0 {
@@ -323,29 +333,32 @@ impl BucketQueue {
         self.cursor = 0;
     }
 
-    /// Adds `slot` (the next slot: slots are pushed in order 0, 1, …)
-    /// with entry bound `key`.
+    /// Adds `sphere` of cloud `cloud` with entry bound `key`.
     #[inline]
-    fn push(&mut self, key: f64, slot: u32) {
-        debug_assert_eq!(slot as usize, self.next.len());
+    fn push(&mut self, key: f64, cloud: u32, sphere: Sphere) {
         // Clamped into the range, and never behind the cursor (which a
         // key at or beyond the last one taken cannot be, but rounding
-        // must not lose a slot).
+        // must not lose a node).
         let b = (((key - self.origin) * self.scale) as usize).clamp(self.cursor, QUEUE_BUCKETS - 1);
-        self.next.push(self.head[b]);
-        self.head[b] = slot + 1;
+        self.nodes.push(QueuedNode {
+            sphere,
+            cloud,
+            next: self.head[b],
+        });
+        self.head[b] = self.nodes.len() as u32;
     }
 
-    /// The slot of least bucket, last pushed first; `None` when empty
-    /// (the cursor then rests on the last bucket, where later pushes go).
+    /// The node of least bucket, last pushed first, as (cloud, sphere);
+    /// `None` when empty (the cursor then rests on the last bucket, where
+    /// later pushes go).
     #[inline]
-    fn pop(&mut self) -> Option<u32> {
+    fn pop(&mut self) -> Option<(u32, Sphere)> {
         loop {
             let top = self.head[self.cursor];
             if top != 0 {
-                let slot = top - 1;
-                self.head[self.cursor] = self.next[slot as usize];
-                return Some(slot);
+                let node = self.nodes[top as usize - 1];
+                self.head[self.cursor] = node.next;
+                return Some((node.cloud, node.sphere));
             }
             if self.cursor == QUEUE_BUCKETS - 1 {
                 return None;
@@ -612,28 +625,19 @@ fn render_band_body<L: RunTests>(
     }
     let queue = &mut scratch.queue;
     queue.reset(near, far);
-    let pending = &mut scratch.pending;
-    pending.clear();
-    // The queue holds arena slots by their entry bound (`BucketQueue`);
-    // the arena the node, its cloud and the bound.
-    let enqueue =
-        |queue: &mut BucketQueue, pending: &mut Vec<(f64, u32, Sphere)>, cloud: u32, s: Sphere| {
-            let key = entry_bound(&s);
-            queue.push(key, pending.len() as u32);
-            pending.push((key, cloud, s));
-        };
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            enqueue(queue, pending, ci as u32, cloud.root);
+            queue.push(entry_bound(&cloud.root), ci as u32, cloud.root);
         }
     }
     // Leaves of more than this angular radius (4 px) are queued like
     // nodes: their order matters more than the queue's cost (instructions,
     // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
     let queued_leaf_angle = 4.0 * proj.pixel_angle();
-    while let Some(slot) = queue.pop() {
-        let (key, cloud, s) = pending[slot as usize];
+    while let Some((cloud, s)) = queue.pop() {
+        // The queue's key (`BucketQueue` keeps nodes only).
+        let key = entry_bound(&s);
         let ci = cloud as usize;
         let band = Band {
             frame,
@@ -662,7 +666,7 @@ fn render_band_body<L: RunTests>(
                     leaves[n] = (entry_bound(&child), child);
                     n += 1;
                 } else {
-                    enqueue(queue, pending, cloud, child);
+                    queue.push(entry_bound(&child), cloud, child);
                 }
             }
         }
@@ -1208,31 +1212,46 @@ mod tests {
     /// keeps everything in bucket 0.
     #[test]
     fn bucket_queue_takes_slots_by_bucket() {
+        // The bucket link lives in the sphere's padding (level 10's peak
+        // memory is the band arenas of these).
+        assert_eq!(std::mem::size_of::<QueuedNode>(), 56);
+        // Node n is told apart by its sphere's index.
+        let node = |n: u64| Sphere {
+            index: n,
+            level: 0,
+            center: glam::DVec3::ZERO,
+            radius: 1.0,
+        };
+        let take = |q: &mut BucketQueue| q.pop().map(|(_, s)| s.index);
         let mut q = BucketQueue::default();
         q.reset(100.0, 100.0 + (QUEUE_BUCKETS - 1) as f64);
         // One bucket a unit of key: 103.2 and 103.7 share bucket 3.
         let keys = [103.2, 150.0, 103.7, 50.0, 1e9, 101.0];
-        for (slot, &k) in keys.iter().enumerate() {
-            q.push(k, slot as u32);
+        for (n, &k) in keys.iter().enumerate() {
+            q.push(k, 7, node(n as u64));
         }
-        let mut taken = vec![q.pop().unwrap(), q.pop().unwrap()];
-        // The cursor is at bucket 1 now (slot 5, then the key below the
-        // range: 50 went to bucket 0 and came first).
+        let mut taken = vec![take(&mut q).unwrap(), take(&mut q).unwrap()];
+        // The key below the range went to bucket 0 and came first; the
+        // cursor is at bucket 1 now.
         assert_eq!(taken, [3, 5]);
-        q.push(10.0, 6); // behind the cursor: taken next
-        while let Some(slot) = q.pop() {
-            taken.push(slot);
+        q.push(10.0, 7, node(6)); // behind the cursor: taken next
+        while let Some(n) = take(&mut q) {
+            taken.push(n);
         }
         assert_eq!(taken, [3, 5, 6, 2, 0, 1, 4]);
         // Emptied, it still takes pushes (into its last bucket).
-        q.push(120.0, 7);
-        assert_eq!((q.pop(), q.pop()), (Some(7), None));
+        q.push(120.0, 3, node(7));
+        assert_eq!(q.pop().map(|(c, s)| (c, s.index)), Some((3, 7)));
+        assert_eq!(take(&mut q), None);
         q.reset(5.0, 5.0);
-        assert_eq!(q.pop(), None);
+        assert_eq!(take(&mut q), None);
         q.reset(5.0, 5.0);
-        q.push(5.0, 0);
-        q.push(7.0, 1);
-        assert_eq!((q.pop(), q.pop(), q.pop()), (Some(1), Some(0), None));
+        q.push(5.0, 0, node(0));
+        q.push(7.0, 0, node(1));
+        assert_eq!(
+            (take(&mut q), take(&mut q), take(&mut q)),
+            (Some(1), Some(0), None)
+        );
     }
 
     /// The table1 scene at level 8, 800×600 (leaves one run tall, their
