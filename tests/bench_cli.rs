@@ -55,6 +55,7 @@ fn bench_prints_table_and_writes_json() {
         "spheres_tested",
         "peak_rss_mib",
         "speed_probe",
+        "composite_share",
     ] {
         assert!(rows.iter().all(|r| r.get(key).is_some()), "missing {key}");
     }
@@ -63,6 +64,11 @@ fn bench_prints_table_and_writes_json() {
         .iter()
         .all(|r| r["speed_probe"].as_f64().unwrap() > 0.0));
     assert!(stdout.contains("host speed probe"), "{stdout}");
+    // Compositing is a share of the render: some, not all.
+    assert!(rows.iter().all(|r| {
+        let share = r["composite_share"].as_f64().unwrap();
+        share > 0.0 && share < 1.0
+    }));
     for r in rows {
         assert_eq!(r["width"], 64);
         assert_eq!(r["runs"], 2);
