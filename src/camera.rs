@@ -128,6 +128,20 @@ impl ColumnSlice {
 /// padding of [`Projection::column_lanes`]).
 pub const ROW_LANES: usize = 8;
 
+/// The run of [`ROW_LANES`] rows from row `j` of a column's
+/// [`Projection::column_lanes`] `(cos γ, sin γ)`.
+#[inline]
+pub fn lane_run<'a>(
+    (cos_col, sin_col): (&'a [f64], &'a [f64]),
+    j: usize,
+) -> (&'a [f64; ROW_LANES], &'a [f64; ROW_LANES]) {
+    let run = j..j + ROW_LANES;
+    (
+        cos_col[run.clone()].try_into().unwrap(),
+        sin_col[run].try_into().unwrap(),
+    )
+}
+
 /// Pixel→ray geometry of one image size and field of view, with the
 /// per-column and per-row tables of seed step 6 precomputed.
 #[derive(Clone, Debug)]
@@ -293,6 +307,13 @@ impl Projection {
         let stride = self.height as usize + ROW_LANES;
         let range = i as usize * stride..(i as usize + 1) * stride;
         (&self.lane_cos[range.clone()], &self.lane_sin[range])
+    }
+
+    /// The run of [`ROW_LANES`] rows from row `j` of column `i`'s
+    /// [`Self::column_lanes`]: `(cos γ, sin γ)` per row.
+    #[inline]
+    pub fn run_lanes(&self, i: u32, j: usize) -> (&[f64; ROW_LANES], &[f64; ROW_LANES]) {
+        lane_run(self.column_lanes(i), j)
     }
 
     /// Unit ray direction of pixel (i, j) in camera coordinates, built from

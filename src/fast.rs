@@ -32,8 +32,7 @@
 //!    (a bucket queue on the entry bound, `BucketQueue`), so that the
 //!    front saturates pixels before what lies behind is reached (the
 //!    order changes which hits are computed, never the image); depth
-//!    first, nearest child
-//!    first, computed 1.5× the hits (table1 level 8: 0.71 M against
+//!    first, nearest child first, computed 1.5× the hits (table1 level 8: 0.71 M against
 //!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
 //!    node's leaf children under 4 px are rendered when it is taken,
 //!    nearest first (a few more hits, much less queue work: level 10 −22%
@@ -49,7 +48,7 @@
 //! Bands are taken costliest first (by the last frame's band times,
 //! [`BandSchedule`]), one task per thread pulling the next.
 
-use crate::camera::{ColumnSlice, Projection, ROW_LANES};
+use crate::camera::{lane_run, ColumnSlice, Projection, ROW_LANES};
 use crate::composite::{hit_order, sort_hits, FrameBuffer, Hit, PixelAccumulator};
 use crate::cpu::Isa;
 use crate::lanes::{self, BaselineTests, RunTests, SliceSphere};
@@ -165,6 +164,22 @@ struct HitBatch<'a> {
     len: usize,
 }
 
+impl HitBatch<'_> {
+    /// Writes the hit `(entry, T', sun cosine)` of band column `cl`, row
+    /// `row` in the slot after the batch's hits, without counting it: the
+    /// caller adds it to `len` (or, for a lane that missed, not).
+    #[inline(always)]
+    fn write(&mut self, cl: usize, row: usize, (entry, transmittance, cos_sun): (f64, f64, f64)) {
+        self.hits[self.len] = PendingHit {
+            cl: cl as u32,
+            row: row as u32,
+            entry,
+            transmittance,
+            cos_sun,
+        };
+    }
+}
+
 /// One hit in a [`HitBatch`]: band column, row, and the hit's values.
 #[derive(Clone, Copy, Debug, Default)]
 struct PendingHit {
@@ -181,10 +196,16 @@ struct PendingHit {
 const BATCH: usize = if cfg!(test) { 16 } else { 64 };
 
 impl<L: RunTests> BandPixels<'_, L> {
-    /// The saturation depths of band column `cl`, padding included.
+    /// The saturation depths of the run of [`ROW_LANES`] rows from row
+    /// `j` of band column `cl` (into the padding below the last row). Cut
+    /// from the column's slice, not from one offset into the whole array:
+    /// so written, the run's bounds checks fold away (level 8 +3 M
+    /// instructions a frame the other way).
     #[inline]
-    fn saturation_column(&self, cl: usize) -> &[f64] {
-        &self.saturation[cl * self.stride..(cl + 1) * self.stride]
+    fn saturation_run(&self, cl: usize, j: usize) -> &[f64; ROW_LANES] {
+        self.saturation[cl * self.stride..(cl + 1) * self.stride][j..j + ROW_LANES]
+            .try_into()
+            .unwrap()
     }
 
     /// Adds a hit to pixel (cl, j), unless it enters behind the pixel's
@@ -850,28 +871,19 @@ fn render_leaf<L: RunTests>(
             // same masks as below, in another order: nothing before the
             // test changes this column's saturation depths.
             let j = rect_rows.0 as usize;
-            let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
-                .try_into()
-                .unwrap();
             let wanted = (1u32 << (rect_rows.1 - rect_rows.0 + 1)) - 1;
-            let open = wanted & px.tests.open_rows(leaf.key, sat_run);
+            let open = wanted & px.tests.open_rows(leaf.key, px.saturation_run(cl, j));
             if open == 0 {
                 continue;
             }
-            // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
-            let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-            if !leaf.set_slice(slice, c, sun_a) {
+            if !leaf.set_slice(slice, c, slice_sun(slice, sun)) {
                 continue;
             }
-            let (cos_col, sin_col) = proj.column_lanes(first + cl as u32);
-            let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
-            let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
-            leaf.render_open_run::<_, true>(px, cl, j, open, (cos_run, sin_run), stats);
+            let runs = proj.run_lanes(first + cl as u32, j);
+            leaf.render_open_run::<_, true>(px, cl, j, open, runs, stats);
             continue;
         }
-        // w·sun = cosγ (sinβ sx + cosβ sz) + sinγ sy.
-        let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
-        if !leaf.set_slice(slice, c, sun_a) {
+        if !leaf.set_slice(slice, c, slice_sun(slice, sun)) {
             continue;
         }
         let i = first + cl as u32;
@@ -884,15 +896,12 @@ fn render_leaf<L: RunTests>(
         } else {
             rect_rows
         };
-        let (cos_col, sin_col) = proj.column_lanes(i);
+        let column = proj.column_lanes(i);
         let (j0, j1) = (j0 as usize, j1 as usize);
         let mut j = j0;
         while j <= j1 {
-            let run = j..j + ROW_LANES;
-            let cos_run: &[f64; ROW_LANES] = cos_col[run.clone()].try_into().unwrap();
-            let sin_run: &[f64; ROW_LANES] = sin_col[run].try_into().unwrap();
             let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
-            leaf.render_run::<_, false>(px, cl, j, wanted, (cos_run, sin_run), stats);
+            leaf.render_run::<_, false>(px, cl, j, wanted, lane_run(column, j), stats);
             j += ROW_LANES;
         }
     }
@@ -921,20 +930,25 @@ fn render_leaf_group<L: RunTests>(
     let j = rows.0 as usize;
     let wanted = (1u32 << (rows.1 - rows.0 + 1)) - 1;
     for (cl, slice) in (cl0..).zip(&band.slices[cl0..cl1 + 1]) {
-        let i = band.first + cl as u32;
-        let (cos_col, sin_col) = proj.column_lanes(i);
-        let cos_run: &[f64; ROW_LANES] = cos_col[j..j + ROW_LANES].try_into().unwrap();
-        let sin_run: &[f64; ROW_LANES] = sin_col[j..j + ROW_LANES].try_into().unwrap();
-        let sun_a = slice.sin_beta * sun.x + slice.cos_beta * sun.z;
+        let runs = proj.run_lanes(band.first + cl as u32, j);
+        let sun_a = slice_sun(slice, sun);
         for (leaf, c) in group.iter_mut() {
             stats.spheres_tested += 1;
             if leaf.set_slice(slice, *c, sun_a) {
                 // Stored at once: the group's leaves may meet one pixel,
                 // and each tests what those before it stored.
-                leaf.render_run::<_, false>(px, cl, j, wanted, (cos_run, sin_run), stats);
+                leaf.render_run::<_, false>(px, cl, j, wanted, runs, stats);
             }
         }
     }
+}
+
+/// The sun term of a column's slice, `sinβ sx + cosβ sz` for the sun `sun`
+/// in camera space: with it, `w·sun = cosγ · this + sinγ sy` for the ray
+/// of slope γ in the slice ([`lanes::SliceSphere::sun_a`]).
+#[inline(always)]
+fn slice_sun(slice: &ColumnSlice, sun: glam::DVec3) -> f64 {
+    slice.sin_beta * sun.x + slice.cos_beta * sun.z
 }
 
 /// One rendered sphere seen from one column's slice: what its rows share.
@@ -1007,10 +1021,7 @@ impl LeafLanes {
         runs: (&[f64; ROW_LANES], &[f64; ROW_LANES]),
         stats: &mut RenderStats,
     ) {
-        let sat_run: &[f64; ROW_LANES] = px.saturation_column(cl)[j..j + ROW_LANES]
-            .try_into()
-            .unwrap();
-        let open = wanted & px.tests.open_rows(self.key, sat_run);
+        let open = wanted & px.tests.open_rows(self.key, px.saturation_run(cl, j));
         if open != 0 {
             self.render_open_run::<L, BATCHED>(px, cl, j, open, runs, stats);
         }
@@ -1079,16 +1090,10 @@ impl LeafLanes {
             if BATCHED {
                 // Every lane written, the length advanced by the valid
                 // ones: no branch on the hit's values.
-                let batch = &mut px.batch;
                 for k in 0..4 {
-                    batch.hits[batch.len] = PendingHit {
-                        cl: cl as u32,
-                        row: (j + k0 + k) as u32,
-                        entry: quad.entry[k],
-                        transmittance: quad.transmittance[k],
-                        cos_sun: quad.cos_sun[k],
-                    };
-                    batch.len += (valid >> k & 1) as usize;
+                    let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
+                    px.batch.write(cl, j + k0 + k, hit);
+                    px.batch.len += (valid >> k & 1) as usize;
                 }
                 continue;
             }
@@ -1114,15 +1119,8 @@ impl LeafLanes {
         stats: &mut RenderStats,
     ) {
         if BATCHED {
-            let batch = &mut px.batch;
-            batch.hits[batch.len] = PendingHit {
-                cl: cl as u32,
-                row: row as u32,
-                entry,
-                transmittance,
-                cos_sun,
-            };
-            batch.len += 1;
+            px.batch.write(cl, row, (entry, transmittance, cos_sun));
+            px.batch.len += 1;
             return;
         }
         stats.hits_computed += 1;
@@ -1168,11 +1166,8 @@ fn covers_open_pixel<L: RunTests>(
     // often as not).
     if j1 - j0 < ROW_LANES {
         let in_rect = (1u32 << (j1 - j0 + 1)) - 1;
-        return (cl0..cl1 + 1).any(|cl| {
-            let at = cl * px.stride + j0;
-            let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
-            px.tests.open_rows(key, run) & in_rect != 0
-        });
+        return (cl0..cl1 + 1)
+            .any(|cl| px.tests.open_rows(key, px.saturation_run(cl, j0)) & in_rect != 0);
     }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
     for cl in cl0..cl1 + 1 {

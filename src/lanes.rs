@@ -705,6 +705,37 @@ mod tests {
         }
     }
 
+    /// A sphere for the hit tests from the random run `v`, by `t % 4`:
+    /// around the eye (q < 0), behind it, or in front; grazed to missed
+    /// (offset up to 1.05 r off the slice), thin and thick (σ times
+    /// `thickness`). With the direction of its centre in the slice and the
+    /// angle that spans ±1.5 r around it.
+    fn test_sphere(t: usize, v: &Run, thickness: f64) -> (SliceSphere, f64, f64) {
+        let r = 0.5 + (v[0] + 20.0) * 2.0;
+        let d = (v[1] + 20.0) / 40.0 * r * 1.05;
+        let a = match t % 4 {
+            0 => v[2] * 0.02 * r,       // the eye near or inside
+            1 => -(v[2].abs() + r),     // behind the eye
+            _ => (v[2] + 20.0) * 100.0, // in front
+        };
+        let b = v[3] * 2.0 * r / 40.0 + a * 0.001 * v[4];
+        let s = SliceSphere {
+            a,
+            b,
+            d2: d * d,
+            q: a * a + b * b + d * d - r * r,
+            r,
+            r2: r * r,
+            inv_r: 1.0 / r,
+            sigma: 0.0391 * (1.0 + v[5].abs()) * thickness,
+            sun_a: 0.5,
+            sun_y: 0.6,
+            c_sun: a * 0.5 + b * 0.6,
+        };
+        let spread = 1.5 * r / (a * a + b * b).sqrt().max(r);
+        (s, b.atan2(a), spread)
+    }
+
     /// The SIMD hit pair is the plain form's, bit for bit, lane by lane:
     /// spheres in front, around the eye (q < 0), behind it, grazed and
     /// missed, thin and thick.
@@ -714,30 +745,8 @@ mod tests {
         let mut valid_lanes = 0;
         for t in 0..50_000 {
             let v = next();
-            let r = 0.5 + (v[0] + 20.0) * 2.0;
-            let d = (v[1] + 20.0) / 40.0 * r * 1.05;
-            let a = match t % 4 {
-                0 => v[2] * 0.02 * r,       // the eye near or inside
-                1 => -(v[2].abs() + r),     // behind the eye
-                _ => (v[2] + 20.0) * 100.0, // in front
-            };
-            let b = v[3] * 2.0 * r / 40.0 + a * 0.001 * v[4];
-            let s = SliceSphere {
-                a,
-                b,
-                d2: d * d,
-                q: a * a + b * b + d * d - r * r,
-                r,
-                r2: r * r,
-                inv_r: 1.0 / r,
-                sigma: 0.0391 * (1.0 + v[5].abs()),
-                sun_a: 0.5,
-                sun_y: 0.6,
-                c_sun: a * 0.5 + b * 0.6,
-            };
+            let (s, base, spread) = test_sphere(t, &v, 1.0);
             // Two rays near the centre's direction, spread over ±1.5 r.
-            let base = b.atan2(a);
-            let spread = 1.5 * r / (a * a + b * b).sqrt().max(r);
             let g = [base + v[6] / 20.0 * spread, base + v[7] / 20.0 * spread];
             let (cos_g, sin_g) = ([g[0].cos(), g[1].cos()], [g[0].sin(), g[1].sin()]);
             let simd = hit_pair(&s, cos_g, sin_g);
@@ -769,29 +778,7 @@ mod tests {
         for t in 0..50_000 {
             let v = next();
             let w = next();
-            let r = 0.5 + (v[0] + 20.0) * 2.0;
-            let d = (v[1] + 20.0) / 40.0 * r * 1.05;
-            let a = match t % 4 {
-                0 => v[2] * 0.02 * r,
-                1 => -(v[2].abs() + r),
-                _ => (v[2] + 20.0) * 100.0,
-            };
-            let b = v[3] * 2.0 * r / 40.0 + a * 0.001 * v[4];
-            let s = SliceSphere {
-                a,
-                b,
-                d2: d * d,
-                q: a * a + b * b + d * d - r * r,
-                r,
-                r2: r * r,
-                inv_r: 1.0 / r,
-                sigma: 0.0391 * (1.0 + v[5].abs()) * (1.0 + w[4].abs()),
-                sun_a: 0.5,
-                sun_y: 0.6,
-                c_sun: a * 0.5 + b * 0.6,
-            };
-            let base = b.atan2(a);
-            let spread = 1.5 * r / (a * a + b * b).sqrt().max(r);
+            let (s, base, spread) = test_sphere(t, &v, 1.0 + w[4].abs());
             let g = [v[6], v[7], w[0], w[1]].map(|x| base + x / 20.0 * spread);
             let (cos_g, sin_g) = (g.map(f64::cos), g.map(f64::sin));
             let plain: Vec<_> = (0..4).map(|k| hit_row(&s, cos_g[k], sin_g[k])).collect();
