@@ -74,6 +74,11 @@ fn table1_pose() -> CameraPose {
     CameraPose::from_attitude(DVec3::new(0.0, 0.0, -2800.0), 0.0, 0.0, 0.0)
 }
 
+/// A pose that sees the table1 cloud from elsewhere (another frame).
+fn other_pose() -> CameraPose {
+    CameraPose::from_attitude(DVec3::new(300.0, 50.0, -2500.0), -10.0, 2.0, 0.0)
+}
+
 #[test]
 fn table1_levels_3_to_7() {
     // Level 7 at this size puts most leaves under parents one run of rows
@@ -304,10 +309,7 @@ fn reused_buffer_follows_the_frames() {
     use cloudslice::fast::FastOptions;
     let s = scene(ProjectionKind::Pinhole, 160, 130, vec![cloud(5)], 0.2);
     let here = s.frame(table1_pose(), 0.0);
-    let there = s.frame(
-        CameraPose::from_attitude(DVec3::new(300.0, 50.0, -2500.0), -10.0, 2.0, 0.0),
-        0.0,
-    );
+    let there = s.frame(other_pose(), 0.0);
     let fast = Renderer::new(Algorithm::Fast, 2).unwrap();
     let narrow = Renderer::new(Algorithm::Fast, 2)
         .unwrap()
@@ -367,10 +369,7 @@ fn band_schedule_never_changes_the_image() {
     use cloudslice::fast::FastOptions;
     let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(6)], 0.2);
     let frame = s.frame(table1_pose(), 0.0);
-    let other = s.frame(
-        CameraPose::from_attitude(DVec3::new(300.0, 50.0, -2500.0), -10.0, 2.0, 0.0),
-        0.0,
-    );
+    let other = s.frame(other_pose(), 0.0);
     let r = Renderer::new(Algorithm::Fast, 3)
         .unwrap()
         .with_fast_options(FastOptions {
