@@ -9,16 +9,25 @@
 #   e.g. scripts/icount.sh target/release/cloudslice --levels 8
 #        scripts/icount.sh target/release/cloudslice --levels 8 --set image.width=1920 --set image.height=1080
 #
+# With BRANCHES=1 also the simulated mispredicted branches per frame
+# (cachegrind's branch predictor model: conditional + indirect), the
+# cost that instructions miss (a mispredict is ~15–20 cycles): slower
+# (valgrind simulates every branch), still repeatable.
+#
 # Instructions no longer track wall time closely (BENCHMARKS.md
-# "Session 4"); for stalls add `--cache-sim=yes --branch-sim=yes` by hand.
+# "Session 4"); for cache misses add `--cache-sim=yes` by hand.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=$1; shift
+sim=no; [ "${BRANCHES:-0}" = 1 ] && sim=yes
+# "instructions mispredicts" of one run.
 one() {
-  valgrind --tool=cachegrind --cache-sim=no --cachegrind-out-file=/dev/null \
+  valgrind --tool=cachegrind --cache-sim=no --branch-sim=$sim --cachegrind-out-file=/dev/null \
     "$bin" bench configs/table1.yaml "$@" --threads 1 --algorithms fast 2>&1 |
-    awk '/I *refs/ {gsub(",", "", $NF); print $NF}'
+    awk '{gsub(",", "")} /I *refs/ {i = $NF} /Mispredicts:/ {m = $3} END {print i, m + 0}'
 }
-a=$(one "$@" --runs 1)
-b=$(one "$@" --runs 3)
-echo "$(( (b - a) / 2000000 )) M instructions per frame"
+read -r ia ma <<<"$(one "$@" --runs 1)"
+read -r ib mb <<<"$(one "$@" --runs 3)"
+echo "$(( (ib - ia) / 2000000 )) M instructions per frame"
+[ "$sim" = yes ] && echo "$(( (mb - ma) / 2000 )) k mispredicted branches per frame"
+exit 0

@@ -303,25 +303,97 @@ impl PixelAccumulator {
     }
 }
 
-/// Sorts hits into compositing order, by (entry, order) (seed step 7): an
-/// insertion sort for lists up to 32 hits, which are often nearly sorted
-/// (at level 10 lists reach 20–30 hits when they saturate; the library
-/// sort there cost 2% of the frame), else the library sort. The order is
-/// total, so every sort gives the same sequence.
-#[inline]
+/// Sorts hits into compositing order, by (entry, order) (seed step 7):
+/// lists of 3 to [`RANK_SORT_MAX`] hits by rank ([`sort_by_rank`]), the
+/// others up to 32 hits by insertion (at level 10 lists reach 20–30 hits
+/// when they saturate; the library sort there cost 2% of the frame), else
+/// the library sort. The order is total, so every sort gives the same
+/// sequence.
+#[inline(always)]
 pub fn sort_hits(list: &mut [Hit]) {
-    if list.len() <= 32 {
-        for n in 1..list.len() {
-            let hit = list[n];
-            let mut at = n;
-            while at > 0 && hit.before(&list[at - 1]) {
-                list[at] = list[at - 1];
-                at -= 1;
-            }
-            list[at] = hit;
+    let n = list.len();
+    if n <= 2 || n > RANK_SORT_MAX || !sort_by_rank(list) {
+        if n <= 32 {
+            insertion_sort(list);
+        } else {
+            list.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
         }
-    } else {
-        list.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+    }
+}
+
+/// The longest list [`sort_by_rank`] sorts.
+pub const RANK_SORT_MAX: usize = 16;
+
+/// Sorts a list of at most [`RANK_SORT_MAX`] hits whose entries are all
+/// distinct, without a branch on the entries: each hit's place is the
+/// number of entries smaller than its own, counted over a fixed square of
+/// compares (8 × 8 for up to 8 hits, else 16 × 16; the padding's entries
+/// are +∞, never smaller than a real one), and every hit is then moved
+/// once to its place. The insertion sort branches on every compare, and
+/// on the nearly sorted lists the early exit sees (table1 level 6: 5 hits,
+/// 1.9 moves; level 8: 8.6 hits, 6.6 moves) its loop exits mispredict
+/// about every other hit. Returns false, leaving the list untouched, when
+/// two entries are equal (the eye inside several spheres: their order
+/// decides, see [`Hit::before`]) or the list is longer: equal entries
+/// share a place, which is detected.
+#[inline(always)]
+pub fn sort_by_rank(list: &mut [Hit]) -> bool {
+    match list.len() {
+        0..=8 => rank_sort::<8>(list),
+        9..=RANK_SORT_MAX => rank_sort::<RANK_SORT_MAX>(list),
+        _ => false,
+    }
+}
+
+/// [`sort_by_rank`] over an `N × N` square of compares (`list.len() ≤ N ≤ 32`).
+#[inline(always)]
+fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
+    let n = list.len();
+    let mut entry = [f64::INFINITY; N];
+    for (e, h) in entry.iter_mut().zip(list.iter()) {
+        *e = h.entry;
+    }
+    // place[i] = #{j : entry[j] < entry[i]}, in lanes as wide as the
+    // entries' so that the compares vectorise (N / 4 AVX registers a row).
+    let mut place = [0u64; N];
+    for e in entry {
+        for (p, &ei) in place.iter_mut().zip(entry.iter()) {
+            *p += (e < ei) as u64;
+        }
+    }
+    // Distinct entries give n distinct places below n; equal ones share.
+    let mut taken = 0u32;
+    for &p in &place[..n] {
+        taken |= 1 << p;
+    }
+    if taken != ((1u64 << n) - 1) as u32 {
+        return false;
+    }
+    let mut sorted = [Hit {
+        entry: 0.0,
+        order: 0,
+        transmittance: 0.0,
+        cos_sun: 0.0,
+    }; N];
+    for (h, &p) in list.iter().zip(place.iter()) {
+        sorted[p as usize] = *h;
+    }
+    list.copy_from_slice(&sorted[..n]);
+    true
+}
+
+/// Sorts `list` by [`Hit::before`], inserting each hit behind the ones
+/// before it.
+#[inline]
+fn insertion_sort(list: &mut [Hit]) {
+    for n in 1..list.len() {
+        let hit = list[n];
+        let mut at = n;
+        while at > 0 && hit.before(&list[at - 1]) {
+            list[at] = list[at - 1];
+            at -= 1;
+        }
+        list[at] = hit;
     }
 }
 
@@ -504,6 +576,59 @@ mod tests {
         assert!(exp_neg(1e6) > 0.0 && exp_neg(1e6) < 1e-300);
         assert_eq!(exp_neg(-3.0), 1.0, "negative depths clamp to 0");
         assert!((exp_neg(700.0) / (-700.0f64).exp() - 1.0).abs() < 1e-14);
+    }
+
+    /// Every sort of `sort_hits` (by rank, by insertion, the library's)
+    /// gives the order of a plain stable sort by (entry, order), on lists
+    /// of every length up to 40 with distinct entries, with ties (several
+    /// at 0, the eye inside), sorted, reversed and shuffled; and the rank
+    /// sort declines exactly the lists with a tie.
+    #[test]
+    fn sort_hits_orders_by_entry_then_order() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in 0..=40usize {
+            for case in 0..60 {
+                let mut list: Vec<Hit> = (0..len)
+                    .map(|i| {
+                        let entry = match case % 4 {
+                            0 => (next() % 1000) as f64 * 0.37,
+                            1 => (next() % 4) as f64, // many ties
+                            2 => i as f64,            // sorted
+                            _ => (len - i) as f64,    // reversed
+                        };
+                        Hit {
+                            entry,
+                            order: next() % 64 + 64 * i as u64,
+                            transmittance: (next() % 100) as f64 / 100.0,
+                            cos_sun: i as f64,
+                        }
+                    })
+                    .collect();
+                if case % 8 == 7 {
+                    list.iter_mut().take(3).for_each(|h| h.entry = 0.0);
+                }
+                let mut want = list.clone();
+                want.sort_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+                let mut got = list.clone();
+                sort_hits(&mut got);
+                assert_eq!(got, want, "length {len}, case {case}");
+                let mut ranked = list.clone();
+                let tie = (1..len).any(|i| want[i].entry == want[i - 1].entry);
+                let ranks = len <= RANK_SORT_MAX && !tie;
+                assert_eq!(
+                    sort_by_rank(&mut ranked),
+                    ranks,
+                    "length {len}, case {case}"
+                );
+                assert_eq!(ranked, if ranks { want } else { list });
+            }
+        }
     }
 
     #[test]
