@@ -11,8 +11,10 @@
 #
 # With BRANCHES=1 also the simulated mispredicted branches per frame
 # (cachegrind's branch predictor model: conditional + indirect), the
-# cost that instructions miss (a mispredict is ~15–20 cycles): slower
-# (valgrind simulates every branch), still repeatable.
+# cost that instructions miss: slower (valgrind simulates every branch),
+# still repeatable. The model is not this CPU's predictor (BENCHMARKS.md
+# "Session 7": two rewrites that cut simulated mispredicts were slower):
+# it says where branches are, never whether a change pays.
 #
 # Instructions no longer track wall time closely (BENCHMARKS.md
 # "Session 4"); for cache misses add `--cache-sim=yes` by hand.
