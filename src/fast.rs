@@ -105,6 +105,41 @@ struct BandScratch {
     clean_stride: usize,
 }
 
+impl BandScratch {
+    /// Makes the scratch ready for a band of `columns` columns of `h`
+    /// rows: every pixel open, with an empty list and a product of 1, no
+    /// pixel touched. Saturation depths, products and lists are left
+    /// clean by the last band's flush, which resets the pixels it
+    /// composited (no other pixel changes): only a new column layout, a
+    /// wider band, or a band that never finished (`clean_stride` 0: a
+    /// panic unwound through it, leaving its lists full) resets them all.
+    fn start_band(&mut self, columns: usize, h: usize) {
+        let stride = h + ROW_LANES;
+        let n_pixels = columns * stride;
+        if self.hits.len() < n_pixels {
+            self.hits.resize_with(n_pixels, Vec::new);
+        }
+        if self.clean_stride != stride || self.saturation.len() < n_pixels {
+            self.hits.iter_mut().for_each(Vec::clear);
+            self.saturation.clear();
+            self.saturation.resize(n_pixels, f64::INFINITY);
+            for col in self.saturation.chunks_exact_mut(stride) {
+                col[h..].fill(f64::NEG_INFINITY);
+            }
+            self.product.clear();
+            self.product.resize(n_pixels, 1.0);
+        }
+        // Unclean until this band's flush has run.
+        self.clean_stride = 0;
+        self.touched.clear();
+        self.touched.resize(columns * h.div_ceil(64), 0);
+        self.batch.resize(BATCH, PendingHit::default());
+        self.block_max.clear();
+        self.block_max
+            .resize(columns * h.div_ceil(ROW_LANES), f64::INFINITY);
+    }
+}
+
 thread_local! {
     static SCRATCH: RefCell<BandScratch> = RefCell::new(BandScratch::default());
 }
@@ -585,35 +620,11 @@ fn render_band_body<L: RunTests>(
     let mut stats = RenderStats::default();
     let started = std::time::Instant::now();
 
-    // Reset the band (hit lists are left empty by the previous flush).
     let stride = h + ROW_LANES;
     let n_pixels = columns as usize * stride;
     let words = h.div_ceil(64);
-    if scratch.hits.len() < n_pixels {
-        scratch.hits.resize_with(n_pixels, Vec::new);
-    }
-    // Saturation depths and products are left clean by the last band's
-    // flush, which resets the pixels it composited (no other pixel
-    // changes): only a new column layout, a wider band, or a band that
-    // never finished (`clean_stride` 0) needs them all reset.
-    if scratch.clean_stride != stride || scratch.saturation.len() < n_pixels {
-        scratch.saturation.clear();
-        scratch.saturation.resize(n_pixels, f64::INFINITY);
-        for col in scratch.saturation.chunks_exact_mut(stride) {
-            col[h..].fill(f64::NEG_INFINITY);
-        }
-        scratch.product.clear();
-        scratch.product.resize(n_pixels, 1.0);
-    }
-    scratch.clean_stride = 0;
-    scratch.touched.clear();
-    scratch.touched.resize(columns as usize * words, 0);
     let blocks = h.div_ceil(ROW_LANES);
-    scratch.batch.resize(BATCH, PendingHit::default());
-    scratch.block_max.clear();
-    scratch
-        .block_max
-        .resize(columns as usize * blocks, f64::INFINITY);
+    scratch.start_band(columns as usize, h);
     let mut px = BandPixels {
         tests,
         hits: &mut scratch.hits[..n_pixels],
@@ -1273,6 +1284,50 @@ mod tests {
             (take(&mut q), take(&mut q), take(&mut q)),
             (Some(1), Some(0), None)
         );
+    }
+
+    /// A scratch left by a band that never finished (lists full,
+    /// saturation depths and products changed, `clean_stride` 0) starts
+    /// the next band as a new one does; a clean one keeps its memory.
+    #[test]
+    fn unfinished_band_scratch_starts_clean() {
+        let (columns, h) = (3, 20);
+        let mut fresh = BandScratch::default();
+        fresh.start_band(columns, h);
+        let mut left = BandScratch::default();
+        left.start_band(columns, h);
+        let hit = Hit {
+            entry: 1.0,
+            order: 7,
+            transmittance: 0.5,
+            cos_sun: 0.0,
+        };
+        for px in [0, 5, h + ROW_LANES + 3] {
+            left.hits[px].push(hit);
+            left.saturation[px] = 1.0;
+            left.product[px] = 0.5;
+        }
+        left.touched[1] = 0b101;
+        left.block_max[2] = 0.0;
+        // `clean_stride` is still 0: the band never reached its flush.
+        left.start_band(columns, h);
+        assert!(left.hits.iter().all(Vec::is_empty), "stale hits kept");
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&left.saturation), bits(&fresh.saturation));
+        assert_eq!(bits(&left.product), bits(&fresh.product));
+        assert_eq!(left.touched, fresh.touched);
+        assert_eq!(bits(&left.block_max), bits(&fresh.block_max));
+        // The padding below the last row is closed, every pixel open.
+        let stride = h + ROW_LANES;
+        assert!(left.saturation[..h].iter().all(|&s| s == f64::INFINITY));
+        assert!(left.saturation[h..stride]
+            .iter()
+            .all(|&s| s == f64::NEG_INFINITY));
+        // A flushed band's scratch is trusted: nothing is reset wholesale.
+        left.clean_stride = stride;
+        left.product[4] = 0.25;
+        left.start_band(columns, h);
+        assert_eq!(left.product[4], 0.25, "a clean scratch is not reset");
     }
 
     /// The table1 scene at level 8, 800×600 (leaves one run tall, their
