@@ -113,6 +113,9 @@ impl BandScratch {
     /// composited (no other pixel changes): only a new column layout, a
     /// wider band, or a band that never finished (`clean_stride` 0: a
     /// panic unwound through it, leaving its lists full) resets them all.
+    /// Inlined, so that the band loop knows the lengths set here (out of
+    /// line, level 8 took 2 M more instructions a frame).
+    #[inline(always)]
     fn start_band(&mut self, columns: usize, h: usize) {
         let stride = h + ROW_LANES;
         let n_pixels = columns * stride;
