@@ -105,10 +105,37 @@ struct BandScratch {
     clean_stride: usize,
 }
 
+/// How a band's per-pixel arrays are laid out (see [`BandPixels`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct BandLayout {
+    /// Column stride of the pixel arrays: the rows and a run of padding.
+    stride: usize,
+    /// Pixels of the band's arrays, padding included.
+    pixels: usize,
+    /// `u64` words of touched bits a column.
+    words: usize,
+    /// Blocks of [`ROW_LANES`] rows a column.
+    blocks: usize,
+}
+
+impl BandLayout {
+    /// The layout of a band of `columns` columns of `h` rows.
+    #[inline(always)]
+    fn new(columns: usize, h: usize) -> Self {
+        let stride = h + ROW_LANES;
+        BandLayout {
+            stride,
+            pixels: columns * stride,
+            words: h.div_ceil(64),
+            blocks: h.div_ceil(ROW_LANES),
+        }
+    }
+}
+
 impl BandScratch {
     /// Makes the scratch ready for a band of `columns` columns of `h`
-    /// rows: every pixel open, with an empty list and a product of 1, no
-    /// pixel touched. Saturation depths, products and lists are left
+    /// rows, and gives its layout: every pixel open, with an empty list
+    /// and a product of 1, no pixel touched. Saturation depths, products and lists are left
     /// clean by the last band's flush, which resets the pixels it
     /// composited (no other pixel changes): only a new column layout, a
     /// wider band, or a band that never finished (`clean_stride` 0: a
@@ -116,9 +143,9 @@ impl BandScratch {
     /// Inlined, so that the band loop knows the lengths set here (out of
     /// line, level 8 took 2 M more instructions a frame).
     #[inline(always)]
-    fn start_band(&mut self, columns: usize, h: usize) {
-        let stride = h + ROW_LANES;
-        let n_pixels = columns * stride;
+    fn start_band(&mut self, columns: usize, h: usize) -> BandLayout {
+        let layout = BandLayout::new(columns, h);
+        let (stride, n_pixels) = (layout.stride, layout.pixels);
         if self.hits.len() < n_pixels {
             self.hits.resize_with(n_pixels, Vec::new);
         }
@@ -135,11 +162,12 @@ impl BandScratch {
         // Unclean until this band's flush has run.
         self.clean_stride = 0;
         self.touched.clear();
-        self.touched.resize(columns * h.div_ceil(64), 0);
+        self.touched.resize(columns * layout.words, 0);
         self.batch.resize(BATCH, PendingHit::default());
         self.block_max.clear();
         self.block_max
-            .resize(columns * h.div_ceil(ROW_LANES), f64::INFINITY);
+            .resize(columns * layout.blocks, f64::INFINITY);
+        layout
     }
 }
 
@@ -623,11 +651,12 @@ fn render_band_body<L: RunTests>(
     let mut stats = RenderStats::default();
     let started = std::time::Instant::now();
 
-    let stride = h + ROW_LANES;
-    let n_pixels = columns as usize * stride;
-    let words = h.div_ceil(64);
-    let blocks = h.div_ceil(ROW_LANES);
-    scratch.start_band(columns as usize, h);
+    let BandLayout {
+        stride,
+        pixels: n_pixels,
+        words,
+        blocks,
+    } = scratch.start_band(columns as usize, h);
     let mut px = BandPixels {
         tests,
         hits: &mut scratch.hits[..n_pixels],
