@@ -848,7 +848,9 @@ impl Band<'_> {
     /// The band rectangle (band columns, rows) of a subtree of bound `s`
     /// and entry bound `key` with an open pixel in it; `None` when it is
     /// off the band or every pixel it can reach is saturated in front of
-    /// it (culled).
+    /// it (culled). A node (not a leaf) one run tall is culled by each
+    /// ray's own entry ([`Self::covers_open_ray`]), anything else by `key`
+    /// ([`covers_open_pixel`]).
     #[inline(always)]
     fn open_rect<L: RunTests>(
         &self,
@@ -868,11 +870,73 @@ impl Band<'_> {
             return None;
         }
         let cols = ((lo - self.first) as usize, (hi - self.first) as usize);
-        if px.occlusion && !covers_open_pixel(px, cols, rows, key) {
+        if !px.occlusion {
+            return Some((cols, rows));
+        }
+        let open = if rows.1 - rows.0 < ROW_LANES as u32 && !self.frame.is_leaf(self.cloud, s) {
+            self.covers_open_ray(px, cols, rows.0 as usize, rows.1 - rows.0, s, key)
+        } else {
+            covers_open_pixel(px, cols, rows, key)
+        };
+        if !open {
             stats.subtrees_culled += 1;
             return None;
         }
         Some((cols, rows))
+    }
+
+    /// Whether some ray of a subtree's bounding rectangle, band columns
+    /// `cl0..=cl1` and one run of rows from row `j` (`extra` rows below
+    /// it, fewer than [`ROW_LANES`]), can still change its pixel: it
+    /// meets the subtree's bound `s` and enters it no farther than the
+    /// pixel's saturation depth, beyond which nothing inside can matter.
+    /// Per column: the run by `key` alone first (one compare, as
+    /// [`covers_open_pixel`]), then its open rows by their ray's own entry
+    /// ([`lanes::entry_open_rows`]) in the column's slice of the bound.
+    ///
+    /// `key` is the entry of the ray through the centre; rays off it
+    /// enter later, and those through the rectangle's corners meet
+    /// nothing. Table1 level 10: of the level-9 nodes `key` lets through,
+    /// 18% are culled so, and with them their children's offsets and
+    /// slice tests (−5% instructions). Only for nodes whose children are
+    /// rendered at once: for taller nodes, and for leaves, it cost more
+    /// than it saved (level 6, 8 and 1920×1080 +2–6% instructions).
+    ///
+    /// The bound is widened for rounding ([`ray_cull_radius`]), so the
+    /// test passes wherever a leaf below could store a hit, and the image
+    /// is the same.
+    #[inline(always)]
+    fn covers_open_ray<L: RunTests>(
+        &self,
+        px: &mut BandPixels<L>,
+        (cl0, cl1): (usize, usize),
+        j: usize,
+        extra: u32,
+        s: &Sphere,
+        key: f64,
+    ) -> bool {
+        let proj = &self.frame.scene.projection;
+        let c = s.center;
+        let r = ray_cull_radius(s);
+        let in_rect = (1u32 << (extra + 1)) - 1;
+        for (cl, slice) in (cl0..).zip(&self.slices[cl0..cl1 + 1]) {
+            let run = px.saturation_run(cl, j);
+            let open = in_rect & px.tests.open_rows(key, run);
+            if open == 0 {
+                continue;
+            }
+            // The bound in this column's slice (seed step 4).
+            let d = slice.signed_distance(c);
+            if d.abs() >= r {
+                continue;
+            }
+            let ball = (slice.forward_coordinate(c), c.y, d * d, r * r);
+            let (cos_g, sin_g) = proj.run_lanes(self.first + cl as u32, j);
+            if open & px.tests.entry_open_rows(ball, run, cos_g, sin_g) != 0 {
+                return true;
+            }
+        }
+        false
     }
 
     /// The sphere leaf `s` of the band's cloud is rendered as (itself or
@@ -886,6 +950,21 @@ impl Band<'_> {
             s.center,
         )
     }
+}
+
+/// The radius [`Band::covers_open_ray`] tests a subtree's rays against:
+/// its bound `R` widened to `R' = R (1 + 10⁻⁶) + 10⁻¹¹ |c|`.
+///
+/// A hit stored by a leaf inside the bound enters no nearer than its ray's
+/// entry `t(R)` into the bound, and `t(R') ≤ t(R) − (R' − R)` (as
+/// `√(R'² − h²) − √(R² − h²) ≥ R' − R`). `R' − R` exceeds the rounding of
+/// either computed entry (a few ulp of `|c|`; near grazing, the square
+/// root's `ε|c| / √(2·10⁻⁶)`) by orders of magnitude, and a ray meeting
+/// the leaf passes within `R` of the centre, inside `R'` with the same
+/// room. Tested by `ray_cull_passes_every_hit_of_a_leaf_inside`.
+#[inline(always)]
+fn ray_cull_radius(s: &Sphere) -> f64 {
+    s.bound() * (1.0 + 1e-6) + 1e-11 * s.center.length()
 }
 
 /// Sorts a node's leaf children nearest first (entry bound, then index):
@@ -1360,6 +1439,99 @@ mod tests {
         left.product[4] = 0.25;
         left.start_band(columns, h);
         assert_eq!(left.product[4], 0.25, "a clean scratch is not reset");
+    }
+
+    /// The per-ray cull's rounding argument ([`ray_cull_radius`]), tested
+    /// where it is tightest: leaves inside a bound, touching it from
+    /// inside, met by rays through their rims, the saturation depth at the
+    /// leaf's own computed entry (a hit there is stored). The cull must
+    /// pass every such ray, and must close rays whose saturation depth is
+    /// in front of the bound (so the test can fail both ways).
+    #[test]
+    fn ray_cull_passes_every_hit_of_a_leaf_inside() {
+        use glam::DVec3;
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut unit = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut hits, mut closed) = (0, 0);
+        for t in 0..200_000 {
+            // A bound far or near, large or tiny.
+            let dist = 10f64.powf(1.0 + 4.0 * unit());
+            let big_r = dist * 10f64.powf(-5.0 + 4.0 * unit());
+            let c = DVec3::new(unit() - 0.5, unit() - 0.5, 1.0).normalize() * dist;
+            let parent = Sphere {
+                index: 0,
+                level: 9,
+                center: c,
+                radius: big_r,
+            };
+            // A leaf touching it from inside (or nearly), in a random
+            // direction `u`, or (every other case) where the bound's rim
+            // as seen from the eye is (`u·c = −R`): there a ray grazes
+            // both, and their entries agree but for rounding.
+            let r = big_r * (0.2 + 0.6 * unit());
+            let side = c
+                .cross(DVec3::new(unit() - 0.5, unit() - 0.5, 0.0))
+                .normalize();
+            let u = if t % 2 == 0 {
+                let k = big_r / dist;
+                -c.normalize() * k + side * (1.0 - k * k).sqrt()
+            } else {
+                DVec3::new(unit() - 0.5, unit() - 0.5, unit() - 0.5).normalize()
+            };
+            let leaf = c + u * (big_r - r) * if t % 4 == 3 { unit() } else { 1.0 };
+            // A ray through the leaf's rim, within 10⁻⁹ of it either side:
+            // at the touching point, or elsewhere on it.
+            let rim = if t % 2 == 0 {
+                leaf + u * r * (1.0 + 2e-9 * (unit() - 0.5))
+            } else {
+                let v = u.cross(DVec3::new(0.3, 0.9, 0.1)).normalize();
+                leaf + v * r * (1.0 + 2e-6 * (unit() - 0.5))
+            };
+            let w = rim.normalize();
+            // Its slice (β) and slope (γ), as the camera's tables give them.
+            let beta = w.x.atan2(w.z);
+            let (sb, cb) = beta.sin_cos();
+            let (cg, sg) = (w.x * sb + w.z * cb, w.y);
+            let slice = |p: DVec3| (p.z * cb + p.x * sb, p.y, (p.x * cb - p.z * sb).powi(2));
+            let (a, b, d2) = slice(leaf);
+            let leaf_slice = lanes::SliceSphere {
+                a,
+                b,
+                d2,
+                q: leaf.length_squared() - r * r,
+                r,
+                r2: r * r,
+                inv_r: 1.0 / r,
+                sigma: 0.01,
+                sun_a: 0.0,
+                sun_y: 1.0,
+                c_sun: 0.0,
+            };
+            let (a, b, d2) = slice(c);
+            let rc = ray_cull_radius(&parent);
+            let ball = (a, b, d2, rc * rc);
+            let (cos_g, sin_g) = ([cg; ROW_LANES], [sg; ROW_LANES]);
+            if let Some((entry, _, _)) = lanes::hit_row(&leaf_slice, cg, sg) {
+                hits += 1;
+                let open = lanes::entry_open_rows(ball, &[entry; ROW_LANES], &cos_g, &sin_g);
+                assert_eq!(open, 0xFF, "case {t}: a stored hit culled");
+                // Saturated a tenth of the bound in front of the ray's
+                // entry into it: closed.
+                let p = a * cg + b * sg;
+                let e = a * sg - b * cg;
+                let t_in = p - (big_r * big_r - d2 - e * e).max(0.0).sqrt();
+                let sat = [t_in - 0.1 * big_r; ROW_LANES];
+                let open = lanes::entry_open_rows(ball, &sat, &cos_g, &sin_g);
+                assert_eq!(open, 0, "case {t}: a saturated ray left open");
+                closed += 1;
+            }
+        }
+        assert!(hits > 50_000 && closed == hits, "{hits} rim hits");
     }
 
     /// The table1 scene at level 8, 800×600 (leaves one run tall, their

@@ -54,6 +54,27 @@ pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> 
     portable::near_rows(a, b, d2, r2, cos_g, sin_g)
 }
 
+/// Rows whose ray meets the ball of squared radius `r2` seen in the slice
+/// at forward `a`, up `b`, `d2` off the plane (as [`near_rows`]) and
+/// enters it no farther than the row's saturation depth: `a cos γ +
+/// b sin γ − √(r2 − h²) ≤ sat` with `h² = d2 + (a sin γ − b cos γ)²`, the
+/// near root of the ray–sphere quadratic for a unit direction. The rows a
+/// subtree inside the ball can still change (the caller widens the ball
+/// to cover rounding; see `fast::Band::covers_open_ray`).
+#[inline]
+pub fn entry_open_rows(
+    ball: (f64, f64, f64, f64),
+    saturation: &Run,
+    cos_g: &Run,
+    sin_g: &Run,
+) -> u32 {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    // SAFETY: as in `open_rows`: SSE2 is enabled for the whole build.
+    return unsafe { sse2::entry_open_rows(ball, saturation, cos_g, sin_g) };
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+    portable::entry_open_rows(ball, saturation, cos_g, sin_g)
+}
+
 /// The three run tests of one build of the hot loops: [`BaselineTests`]
 /// (the functions above) or [`AvxTests`] (four rows per instruction). Both
 /// give the same masks and maxima bit for bit (tested), so the image does
@@ -65,6 +86,14 @@ pub trait RunTests: Copy {
     fn run_max(self, saturation: &Run) -> f64;
     /// [`near_rows`].
     fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32;
+    /// [`entry_open_rows`] for the ball `(a, b, d2, r2)`.
+    fn entry_open_rows(
+        self,
+        ball: (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32;
     /// [`hit_row`] for four rows at once: lane k is the hit of the ray
     /// `(cos_g[k], sin_g[k])`, bit for bit.
     fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad;
@@ -103,6 +132,16 @@ impl RunTests for BaselineTests {
     #[inline(always)]
     fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
         near_rows(a, b, d2, r2, cos_g, sin_g)
+    }
+    #[inline(always)]
+    fn entry_open_rows(
+        self,
+        ball: (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32 {
+        entry_open_rows(ball, saturation, cos_g, sin_g)
     }
     #[inline(always)]
     fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
@@ -154,6 +193,17 @@ impl RunTests for AvxTests {
     fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
         // SAFETY: as in `open_rows`.
         unsafe { avx::near_rows(a, b, d2, r2, cos_g, sin_g) }
+    }
+    #[inline(always)]
+    fn entry_open_rows(
+        self,
+        ball: (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32 {
+        // SAFETY: as in `open_rows`.
+        unsafe { avx::entry_open_rows(ball, saturation, cos_g, sin_g) }
     }
     #[inline(always)]
     fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
@@ -229,6 +279,35 @@ mod avx {
             let h2 = _mm256_add_pd(d2, _mm256_mul_pd(e, e));
             // `h2 < r2`, false on NaN, as the plain `<`.
             bits |= (_mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(h2, r2)) as u32) << k;
+        }
+        bits
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx")]
+    pub fn entry_open_rows(
+        (a, b, d2, r2): (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32 {
+        let (a, b, d2, r2) = (
+            _mm256_set1_pd(a),
+            _mm256_set1_pd(b),
+            _mm256_set1_pd(d2),
+            _mm256_set1_pd(r2),
+        );
+        let mut bits = 0;
+        for k in (0..cos_g.len()).step_by(4) {
+            let (cg, sg) = (quad(cos_g, k), quad(sin_g, k));
+            let e = _mm256_sub_pd(_mm256_mul_pd(a, sg), _mm256_mul_pd(b, cg));
+            let h2 = _mm256_add_pd(d2, _mm256_mul_pd(e, e));
+            let p = _mm256_add_pd(_mm256_mul_pd(a, cg), _mm256_mul_pd(b, sg));
+            let entry = _mm256_sub_pd(p, _mm256_sqrt_pd(_mm256_sub_pd(r2, h2)));
+            // `h2 < r2 && entry <= sat`, false on NaN, as the plain form.
+            let near = _mm256_cmp_pd::<_CMP_LT_OQ>(h2, r2);
+            let open = _mm256_cmp_pd::<_CMP_LE_OQ>(entry, quad(saturation, k));
+            bits |= (_mm256_movemask_pd(_mm256_and_pd(near, open)) as u32) << k;
         }
         bits
     }
@@ -545,6 +624,23 @@ mod portable {
         }
         bits
     }
+
+    #[inline]
+    pub fn entry_open_rows(
+        (a, b, d2, r2): (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32 {
+        let mut bits = 0;
+        for k in 0..cos_g.len() {
+            let e = a * sin_g[k] - b * cos_g[k];
+            let h2 = d2 + e * e;
+            let entry = (a * cos_g[k] + b * sin_g[k]) - (r2 - h2).sqrt();
+            bits |= ((h2 < r2 && entry <= saturation[k]) as u32) << k;
+        }
+        bits
+    }
 }
 
 /// SSE2 forms: rows in pairs, `_mm_set_pd` loads and lane extracts (no
@@ -599,6 +695,36 @@ mod sse2 {
             let e = _mm_sub_pd(_mm_mul_pd(a, pair(sin_g, k)), _mm_mul_pd(b, pair(cos_g, k)));
             let h2 = _mm_add_pd(d2, _mm_mul_pd(e, e));
             bits |= (_mm_movemask_pd(_mm_cmplt_pd(h2, r2)) as u32) << k;
+        }
+        bits
+    }
+
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    pub fn entry_open_rows(
+        (a, b, d2, r2): (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32 {
+        let (a, b, d2, r2) = (
+            _mm_set1_pd(a),
+            _mm_set1_pd(b),
+            _mm_set1_pd(d2),
+            _mm_set1_pd(r2),
+        );
+        let mut bits = 0;
+        for k in (0..cos_g.len()).step_by(2) {
+            let (cg, sg) = (pair(cos_g, k), pair(sin_g, k));
+            let e = _mm_sub_pd(_mm_mul_pd(a, sg), _mm_mul_pd(b, cg));
+            let h2 = _mm_add_pd(d2, _mm_mul_pd(e, e));
+            let p = _mm_add_pd(_mm_mul_pd(a, cg), _mm_mul_pd(b, sg));
+            let entry = _mm_sub_pd(p, _mm_sqrt_pd(_mm_sub_pd(r2, h2)));
+            let open = _mm_and_pd(
+                _mm_cmplt_pd(h2, r2),
+                _mm_cmple_pd(entry, pair(saturation, k)),
+            );
+            bits |= (_mm_movemask_pd(open) as u32) << k;
         }
         bits
     }
@@ -824,6 +950,7 @@ mod tests {
     #[test]
     fn simd_forms_match_the_plain_ones() {
         let mut next = runs(3);
+        let mut mixed_entries = 0;
         for t in 0..20_000 {
             let mut sat = next();
             sat[t % ROW_LANES] = f64::INFINITY;
@@ -839,6 +966,24 @@ mod tests {
                 near_rows(a, b, d2, r2, &cos_g, &sin_g),
                 portable::near_rows(a, b, d2, r2, &cos_g, &sin_g)
             );
+            // The entry test on these values, and on unit rays (±0.5 rad)
+            // towards a ball at distance 10 of radius 3 that about half
+            // of them meet, entering near depths from 6.5 to 10.5 (the
+            // infinities of `sat` kept): masks of every kind.
+            let ball = (a, b, d2, r2);
+            let entry = portable::entry_open_rows(ball, &sat, &cos_g, &sin_g);
+            assert_eq!(entry_open_rows(ball, &sat, &cos_g, &sin_g), entry);
+            let (cos_u, sin_u) = (
+                cos_g.map(|x| (x / 40.0).cos()),
+                cos_g.map(|x| (x / 40.0).sin()),
+            );
+            let sat_u = sat.map(|x| if x.is_finite() { 8.5 + x / 10.0 } else { x });
+            let ball_u = (10.0, sin_g[0] / 40.0, (sin_g[1] / 20.0).powi(2), 9.0);
+            let entry_u = portable::entry_open_rows(ball_u, &sat_u, &cos_u, &sin_u);
+            assert_eq!(entry_open_rows(ball_u, &sat_u, &cos_u, &sin_u), entry_u);
+            if entry_u != 0 && entry_u != 0xFF {
+                mixed_entries += 1;
+            }
             #[cfg(target_arch = "x86_64")]
             if let Some(avx) = AvxTests::detect() {
                 assert_eq!(avx.open_rows(key, &sat), portable::open_rows(key, &sat));
@@ -850,8 +995,14 @@ mod tests {
                     avx.near_rows(a, b, d2, r2, &cos_g, &sin_g),
                     portable::near_rows(a, b, d2, r2, &cos_g, &sin_g)
                 );
+                assert_eq!(avx.entry_open_rows(ball, &sat, &cos_g, &sin_g), entry);
+                assert_eq!(avx.entry_open_rows(ball_u, &sat_u, &cos_u, &sin_u), entry_u);
             }
         }
+        assert!(
+            mixed_entries > 5000,
+            "entry masks mixed {mixed_entries} times"
+        );
         // Spot values.
         let sat = [
             1.0,
