@@ -39,7 +39,10 @@
 //!    instructions, level 8 −7%); under a node one run of rows tall they
 //!    are rendered together over its rectangle, column by column, without
 //!    a rectangle and cull scan of their own (`render_leaf_group`; level
-//!    10 −15%). The final image is that of the full sort.
+//!    10 −15%), in child order. A node that tall is culled by each ray's
+//!    own entry into its bound, not just by `|c| − R`
+//!    ([`Band::covers_open_ray`]). The final image is that of the full
+//!    sort.
 //! 4. Each pixel's list is composited front to back at the end of the band,
 //!    straight into the band's columns of the frame buffer; pixels no
 //!    sphere met are cleared unless the buffer knows them clear
@@ -420,8 +423,10 @@ impl BucketQueue {
         self.cursor = 0;
     }
 
-    /// Adds `sphere` of cloud `cloud` with entry bound `key`.
-    #[inline]
+    /// Adds `sphere` of cloud `cloud` with entry bound `key`. Inlined by
+    /// force: left to the compiler it stayed a call, 5% of level 10's
+    /// time (level 10 −2.5% instructions, wall 0.98, 9 rounds).
+    #[inline(always)]
     fn push(&mut self, key: f64, cloud: u32, sphere: Sphere) {
         // Clamped into the range, and never behind the cursor (which a
         // key at or beyond the last one taken cannot be, but rounding
@@ -717,8 +722,8 @@ fn render_band_body<L: RunTests>(
             render_leaf(&band, &mut px, cols, rows, &s, &mut stats);
             continue;
         }
-        // Small leaf children are rendered at once, nearest first; the
-        // others wait in the queue.
+        // Small leaf children are rendered at once; the others wait in
+        // the queue.
         let mut leaves = [(0.0f64, s); 5];
         let mut n = 0;
         for child in frame.children(ci, &s) {
@@ -735,7 +740,9 @@ fn render_band_body<L: RunTests>(
             }
         }
         let leaves = &mut leaves[..n];
-        sort_leaves(leaves);
+        // In a group the leaves are not sorted: column by column, order
+        // changes only a few hits (table1 level 10 +3% hits, −1.5%
+        // instructions; wall 0.97–0.98, LOD even, 9 rounds).
         // Under a parent one run of rows tall, the leaves are rendered
         // together over the parent's rectangle, column by column: its
         // columns are slice-tested per leaf anyway, one run per column
@@ -746,6 +753,8 @@ fn render_band_body<L: RunTests>(
             render_leaf_group(&band, &mut px, cols, rows, leaves, &mut stats);
             continue;
         }
+        // Taller parents: each leaf on its own, nearest first.
+        sort_leaves(leaves);
         for &(key, leaf) in leaves.iter() {
             let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
@@ -1057,7 +1066,7 @@ fn render_leaf<L: RunTests>(
 }
 
 /// Leaf children of one node whose band rectangle (`cl0..=cl1`, `rows`)
-/// is at most one run of [`ROW_LANES`] rows tall, nearest first: seed
+/// is at most one run of [`ROW_LANES`] rows tall, in child order: seed
 /// steps 4–6 column by column for all of them, each column's run of ray
 /// directions loaded once.
 #[inline(always)]
