@@ -719,7 +719,7 @@ fn render_band_body<L: RunTests>(
             continue;
         };
         if frame.is_leaf(ci, &s) {
-            render_leaf(&band, &mut px, cols, rows, &s, &mut stats);
+            render_leaf(&band, &mut px, cols, rows, (key, &s), &mut stats);
             continue;
         }
         // Small leaf children are rendered at once; the others wait in
@@ -759,7 +759,7 @@ fn render_band_body<L: RunTests>(
             let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
             };
-            render_leaf(&band, &mut px, cols, rows, &leaf, &mut stats);
+            render_leaf(&band, &mut px, cols, rows, (key, &leaf), &mut stats);
         }
     }
 
@@ -951,12 +951,31 @@ impl Band<'_> {
     /// The sphere leaf `s` of the band's cloud is rendered as (itself or
     /// its level-of-detail stand-in, [`FrameSetup::leaf_sphere`]): its
     /// column-independent hit inputs and its centre.
-    #[inline]
-    fn leaf(&self, s: &Sphere, occlusion: bool) -> (LeafLanes, glam::DVec3) {
-        let s = self.frame.leaf_sphere(self.cloud, s);
+    ///
+    /// `key` is `s`'s entry bound, which the caller has; `inv_r` holds a
+    /// radius and its reciprocal, reused when the rendered sphere has that
+    /// radius (a group's leaves share theirs) and replaced otherwise.
+    #[inline(always)]
+    fn leaf(
+        &self,
+        s: &Sphere,
+        key: f64,
+        occlusion: bool,
+        inv_r: &mut (f64, f64),
+    ) -> (LeafLanes, glam::DVec3) {
+        let rendered = self.frame.leaf_sphere(self.cloud, s);
+        // A level-of-detail stand-in is smaller: its own, later bound.
+        let key = match (occlusion, rendered.radius == s.radius) {
+            (false, _) => f64::NEG_INFINITY,
+            (true, true) => key,
+            (true, false) => entry_bound(&rendered),
+        };
+        if inv_r.0 != rendered.radius {
+            *inv_r = (rendered.radius, 1.0 / rendered.radius);
+        }
         (
-            LeafLanes::new(self.frame, self.cloud, &s, self.sun, occlusion),
-            s.center,
+            LeafLanes::new(self.frame, self.cloud, &rendered, self.sun, key, inv_r.1),
+            rendered.center,
         )
     }
 }
@@ -1002,7 +1021,7 @@ fn render_leaf<L: RunTests>(
     px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rect_rows: (u32, u32),
-    s: &Sphere,
+    (key, s): (f64, &Sphere),
     stats: &mut RenderStats,
 ) {
     let Band {
@@ -1013,7 +1032,7 @@ fn render_leaf<L: RunTests>(
         ..
     } = *band;
     let proj = &frame.scene.projection;
-    let (mut leaf, c) = band.leaf(s, px.occlusion);
+    let (mut leaf, c) = band.leaf(s, key, px.occlusion, &mut (0.0, 0.0));
     // A sphere a few rows tall takes its bounding rows in every column (the
     // chord test rejects the corners, a lane each); a taller one gets the
     // exact rows of its circle in each slice (seed step 4).
@@ -1080,8 +1099,10 @@ fn render_leaf_group<L: RunTests>(
 ) {
     let (proj, sun) = (&band.frame.scene.projection, band.sun);
     let mut group = [(LeafLanes::default(), glam::DVec3::ZERO); 5];
-    for (slot, (_, leaf)) in group.iter_mut().zip(leaves) {
-        *slot = band.leaf(leaf, px.occlusion);
+    // The leaves share their radius: one division for the group.
+    let mut inv_r = (0.0, 0.0);
+    for (slot, (key, leaf)) in group.iter_mut().zip(leaves) {
+        *slot = band.leaf(leaf, *key, px.occlusion, &mut inv_r);
     }
     let group = &mut group[..leaves.len()];
     let j = rows.0 as usize;
@@ -1121,9 +1142,18 @@ struct LeafLanes {
 
 impl LeafLanes {
     /// The column-independent part for the rendered sphere `s` of cloud
-    /// `ci` (its slice fields are set per column by [`Self::set_slice`]).
+    /// `ci`, of entry bound `key` (minus infinity without occlusion) and
+    /// radius `1 / inv_r` (its slice fields are set per column by
+    /// [`Self::set_slice`]).
     #[inline]
-    fn new(frame: &FrameSetup, ci: usize, s: &Sphere, sun: glam::DVec3, occlusion: bool) -> Self {
+    fn new(
+        frame: &FrameSetup,
+        ci: usize,
+        s: &Sphere,
+        sun: glam::DVec3,
+        key: f64,
+        inv_r: f64,
+    ) -> Self {
         let (c, r) = (s.center, s.radius);
         LeafLanes {
             geo: SliceSphere {
@@ -1133,17 +1163,13 @@ impl LeafLanes {
                 q: c.length_squared() - r * r,
                 r,
                 r2: r * r,
-                inv_r: 1.0 / r,
+                inv_r,
                 sigma: frame.clouds[ci].sigma_by_level[s.level as usize],
                 sun_a: 0.0,
                 sun_y: sun.y,
                 c_sun: c.dot(sun),
             },
-            key: if occlusion {
-                entry_bound(s)
-            } else {
-                f64::NEG_INFINITY
-            },
+            key,
             order: hit_order(ci, s.index),
         }
     }
