@@ -907,9 +907,11 @@ impl Band<'_> {
     /// enter later, and those through the rectangle's corners meet
     /// nothing. Table1 level 10: of the level-9 nodes `key` lets through,
     /// 18% are culled so, and with them their children's offsets and
-    /// slice tests (−5% instructions). Only for nodes whose children are
-    /// rendered at once: for taller nodes, and for leaves, it cost more
-    /// than it saved (level 6, 8 and 1920×1080 +2–6% instructions).
+    /// slice tests (−6% instructions and wall time). Only for nodes one
+    /// run tall (level 9's there, whose leaves are rendered in a group at
+    /// once): for taller nodes, and for leaves, it cost more than it
+    /// saved (level 6, 8 and 1920×1080 +5–6% instructions; BENCHMARKS.md
+    /// "Session 8").
     ///
     /// The bound is widened for rounding ([`ray_cull_radius`]), so the
     /// test passes wherever a leaf below could store a hit, and the image
