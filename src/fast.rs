@@ -1487,13 +1487,8 @@ mod tests {
     #[test]
     fn ray_cull_passes_every_hit_of_a_leaf_inside() {
         use glam::DVec3;
-        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
-        let mut unit = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut bits = crate::test_rng::xorshift(0x9E37_79B9_7F4A_7C15);
+        let mut unit = move || (bits() >> 11) as f64 / (1u64 << 53) as f64;
         let (mut hits, mut closed) = (0, 0);
         for t in 0..200_000 {
             // A bound far or near, large or tiny.

@@ -286,28 +286,15 @@ mod avx {
     #[inline]
     #[target_feature(enable = "avx")]
     pub fn entry_open_rows(
-        (a, b, d2, r2): (f64, f64, f64, f64),
+        ball: (f64, f64, f64, f64),
         saturation: &Run,
         cos_g: &Run,
         sin_g: &Run,
     ) -> u32 {
-        let (a, b, d2, r2) = (
-            _mm256_set1_pd(a),
-            _mm256_set1_pd(b),
-            _mm256_set1_pd(d2),
-            _mm256_set1_pd(r2),
-        );
         let mut bits = 0;
         for k in (0..cos_g.len()).step_by(4) {
-            let (cg, sg) = (quad(cos_g, k), quad(sin_g, k));
-            let e = _mm256_sub_pd(_mm256_mul_pd(a, sg), _mm256_mul_pd(b, cg));
-            let h2 = _mm256_add_pd(d2, _mm256_mul_pd(e, e));
-            let p = _mm256_add_pd(_mm256_mul_pd(a, cg), _mm256_mul_pd(b, sg));
-            let entry = _mm256_sub_pd(p, _mm256_sqrt_pd(_mm256_sub_pd(r2, h2)));
-            // `h2 < r2 && entry <= sat`, false on NaN, as the plain form.
-            let near = _mm256_cmp_pd::<_CMP_LT_OQ>(h2, r2);
-            let open = _mm256_cmp_pd::<_CMP_LE_OQ>(entry, quad(saturation, k));
-            bits |= (_mm256_movemask_pd(_mm256_and_pd(near, open)) as u32) << k;
+            let (sat, cg, sg) = (quad(saturation, k), quad(cos_g, k), quad(sin_g, k));
+            bits |= super::entry_lanes!(ball, sat, cg, sg) << k;
         }
         bits
     }
@@ -374,6 +361,11 @@ mod avx {
     #[target_feature(enable = "avx")]
     fn gt(a: V, b: V) -> V {
         _mm256_cmp_pd::<_CMP_GT_OQ>(a, b)
+    }
+    #[inline]
+    #[target_feature(enable = "avx")]
+    fn le(a: V, b: V) -> V {
+        _mm256_cmp_pd::<_CMP_LE_OQ>(a, b)
     }
     /// Bit k: lane k of `a & b` has its sign bit set.
     #[inline]
@@ -508,6 +500,27 @@ macro_rules! lane_ops {
     };
 }
 use lane_ops;
+
+/// [`entry_open_rows`]' arithmetic for the lanes of one register: the
+/// ball `(a, b, d2, r2)` against the saturation depths `sat` of rays
+/// `(cg, sg)`; the mask of the lanes that meet the ball (`h2 < r2`) and
+/// enter it no farther than `sat`, compares false on NaN as the plain
+/// form's. Written once for both builds with the primitives (`splat`,
+/// `add`, `sub`, `mul`, `sqrt`, `gt`, `le`, `mask_and`) of the module that
+/// invokes it, as `hit_lanes!`.
+macro_rules! entry_lanes {
+    ($ball:expr, $sat:expr, $cg:expr, $sg:expr) => {{
+        let ((a, b, d2, r2), sat, cg, sg) = ($ball, $sat, $cg, $sg);
+        let (a, b, d2, r2) = (splat(a), splat(b), splat(d2), splat(r2));
+        let e = sub(mul(a, sg), mul(b, cg));
+        let h2 = add(d2, mul(e, e));
+        let p = add(mul(a, cg), mul(b, sg));
+        let entry = sub(p, sqrt(sub(r2, h2)));
+        // `r2 > h2` is `h2 < r2`: both false on NaN.
+        mask_and(gt(r2, h2), le(entry, sat))
+    }};
+}
+use entry_lanes;
 
 /// The hit arithmetic of [`hit_row`] on SIMD lanes, written once for
 /// both widths: `$cg`, `$sg` are the rays' direction lanes, and the
@@ -702,29 +715,15 @@ mod sse2 {
     #[inline]
     #[target_feature(enable = "sse2")]
     pub fn entry_open_rows(
-        (a, b, d2, r2): (f64, f64, f64, f64),
+        ball: (f64, f64, f64, f64),
         saturation: &Run,
         cos_g: &Run,
         sin_g: &Run,
     ) -> u32 {
-        let (a, b, d2, r2) = (
-            _mm_set1_pd(a),
-            _mm_set1_pd(b),
-            _mm_set1_pd(d2),
-            _mm_set1_pd(r2),
-        );
         let mut bits = 0;
         for k in (0..cos_g.len()).step_by(2) {
-            let (cg, sg) = (pair(cos_g, k), pair(sin_g, k));
-            let e = _mm_sub_pd(_mm_mul_pd(a, sg), _mm_mul_pd(b, cg));
-            let h2 = _mm_add_pd(d2, _mm_mul_pd(e, e));
-            let p = _mm_add_pd(_mm_mul_pd(a, cg), _mm_mul_pd(b, sg));
-            let entry = _mm_sub_pd(p, _mm_sqrt_pd(_mm_sub_pd(r2, h2)));
-            let open = _mm_and_pd(
-                _mm_cmplt_pd(h2, r2),
-                _mm_cmple_pd(entry, pair(saturation, k)),
-            );
-            bits |= (_mm_movemask_pd(open) as u32) << k;
+            let (sat, cg, sg) = (pair(saturation, k), pair(cos_g, k), pair(sin_g, k));
+            bits |= super::entry_lanes!(ball, sat, cg, sg) << k;
         }
         bits
     }
@@ -771,6 +770,11 @@ mod sse2 {
     #[target_feature(enable = "sse2")]
     fn gt(a: V, b: V) -> V {
         _mm_cmpgt_pd(a, b)
+    }
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn le(a: V, b: V) -> V {
+        _mm_cmple_pd(a, b)
     }
     #[inline]
     #[target_feature(enable = "sse2")]

@@ -27,3 +27,18 @@ pub mod pipeline;
 pub mod render;
 pub mod scene;
 pub mod timing;
+
+/// Helpers of the unit tests.
+#[cfg(test)]
+mod test_rng {
+    /// A xorshift64 generator seeded with `state` (non-zero): a fixed,
+    /// portable sequence of `u64`.
+    pub fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        }
+    }
+}
