@@ -372,7 +372,8 @@ struct BandTarget<'a> {
 /// Buckets of a [`BucketQueue`] over the roots' key range.
 const QUEUE_BUCKETS: usize = 4096;
 
-/// The best-first queue of a band's descent: nodes (sphere and cloud) by
+/// The best-first queue of a band's descent: nodes (sphere, cloud and
+/// screen rectangle) by
 /// entry bound, in buckets of 1/4096 of the roots' key range (table1:
 /// 0.5 m, against level 9 nodes of ~8 m radius), last in first out within
 /// a bucket. Keys never fall below the last one taken (a child's bound
@@ -382,9 +383,17 @@ const QUEUE_BUCKETS: usize = 4096;
 /// time and mispredicted. Within a bucket the order is not by key, which
 /// changes only which hits get computed (the image does not depend on the
 /// order: occlusion culls only what is behind a saturated front), and is
-/// the same on every run. Nodes stay in one arena for the band (56 bytes
+/// the same on every run. Nodes stay in one arena for the band (64 bytes
 /// each, the bucket links in the sphere's padding; the key is recomputed
 /// when a node is taken: storing it put level 10's peak memory 5 MiB up).
+///
+/// A node's screen rectangle is computed when it is pushed, not when it
+/// is taken: pushed in the loop over a parent's five children, their
+/// rectangles' square roots and divisions overlap, where taken one by one
+/// each sat on the path to the node's cull test (table1, interleaved, 9
+/// rounds: level 10 0.97 / 0.94, 1920×1080 0.97 / 0.96, level 8 0.99 /
+/// 0.96, LOD even; level 10 peak memory +1 MiB). A node off the image is
+/// never pushed.
 #[derive(Default)]
 struct BucketQueue {
     /// Per bucket: its last pushed node + 1 (0: empty).
@@ -405,7 +414,13 @@ struct QueuedNode {
     cloud: u32,
     /// The node pushed into its bucket before it + 1 (0: none).
     next: u32,
+    /// The sphere's screen rectangle (columns, rows: first and last).
+    rect: [u16; 4],
 }
+
+/// A sphere's screen rectangle: (columns, rows), inclusive
+/// ([`Projection::screen_rect`]).
+type ScreenRect = ((u32, u32), (u32, u32));
 
 impl BucketQueue {
     /// Empties the queue for keys from `near` to `far`.
@@ -423,34 +438,40 @@ impl BucketQueue {
         self.cursor = 0;
     }
 
-    /// Adds `sphere` of cloud `cloud` with entry bound `key`. Inlined by
+    /// Adds `sphere` of cloud `cloud` with entry bound `key` and screen
+    /// rectangle `rect`, kept in `u16`s (images are at most 16384 pixels
+    /// a side: `config`'s `image.width` / `image.height`). Inlined by
     /// force: left to the compiler it stayed a call, 5% of level 10's
     /// time (level 10 −2.5% instructions, wall 0.98, 9 rounds).
     #[inline(always)]
-    fn push(&mut self, key: f64, cloud: u32, sphere: Sphere) {
+    fn push(&mut self, key: f64, cloud: u32, sphere: Sphere, ((i0, i1), (j0, j1)): ScreenRect) {
         // Clamped into the range, and never behind the cursor (which a
         // key at or beyond the last one taken cannot be, but rounding
         // must not lose a node).
         let b = (((key - self.origin) * self.scale) as usize).clamp(self.cursor, QUEUE_BUCKETS - 1);
+        debug_assert!(i1.max(j1) <= u16::MAX as u32, "rectangle past u16");
         self.nodes.push(QueuedNode {
             sphere,
             cloud,
             next: self.head[b],
+            rect: [i0 as u16, i1 as u16, j0 as u16, j1 as u16],
         });
         self.head[b] = self.nodes.len() as u32;
     }
 
-    /// The node of least bucket, last pushed first, as (cloud, sphere);
+    /// The node of least bucket, last pushed first, as (cloud, sphere,
+    /// rectangle);
     /// `None` when empty (the cursor then rests on the last bucket, where
     /// later pushes go).
     #[inline]
-    fn pop(&mut self) -> Option<(u32, Sphere)> {
+    fn pop(&mut self) -> Option<(u32, Sphere, ScreenRect)> {
         loop {
             let top = self.head[self.cursor];
             if top != 0 {
                 let node = self.nodes[top as usize - 1];
                 self.head[self.cursor] = node.next;
-                return Some((node.cloud, node.sphere));
+                let [i0, i1, j0, j1] = node.rect.map(u32::from);
+                return Some((node.cloud, node.sphere, ((i0, i1), (j0, j1))));
             }
             if self.cursor == QUEUE_BUCKETS - 1 {
                 return None;
@@ -697,14 +718,16 @@ fn render_band_body<L: RunTests>(
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            queue.push(entry_bound(&cloud.root), ci as u32, cloud.root);
+            if let Some(rect) = proj.screen_rect(cloud.root.center, cloud.root.bound()) {
+                queue.push(entry_bound(&cloud.root), ci as u32, cloud.root, rect);
+            }
         }
     }
     // Leaves of more than this angular radius (4 px) are queued like
     // nodes: their order matters more than the queue's cost (instructions,
     // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
     let queued_leaf_angle = 4.0 * proj.pixel_angle();
-    while let Some((cloud, s)) = queue.pop() {
+    while let Some((cloud, s, rect)) = queue.pop() {
         // The queue's key (`BucketQueue` keeps nodes only).
         let key = entry_bound(&s);
         let ci = cloud as usize;
@@ -715,7 +738,7 @@ fn render_band_body<L: RunTests>(
             sun,
             cloud: ci,
         };
-        let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &s, key) else {
+        let Some((cols, rows)) = band.open_in_rect(&mut px, &mut stats, &s, key, rect) else {
             continue;
         };
         if frame.is_leaf(ci, &s) {
@@ -735,7 +758,12 @@ fn render_band_body<L: RunTests>(
                     leaves[n] = (entry_bound(&child), child);
                     n += 1;
                 } else {
-                    queue.push(entry_bound(&child), cloud, child);
+                    // The rectangle now, while the five children's
+                    // chains overlap, rather than on the critical path
+                    // when the node is taken; off the image, not queued.
+                    if let Some(rect) = proj.screen_rect(child.center, child.bound()) {
+                        queue.push(entry_bound(&child), cloud, child, rect);
+                    }
                 }
             }
         }
@@ -868,11 +896,24 @@ impl Band<'_> {
         s: &Sphere,
         key: f64,
     ) -> Option<((usize, usize), (u32, u32))> {
-        let ((lo, hi), rows) = self
+        let rect = self
             .frame
             .scene
             .projection
             .screen_rect(s.center, s.bound())?;
+        self.open_in_rect(px, stats, s, key, rect)
+    }
+
+    /// [`Self::open_rect`] given the sphere's screen rectangle.
+    #[inline(always)]
+    fn open_in_rect<L: RunTests>(
+        &self,
+        px: &mut BandPixels<L>,
+        stats: &mut RenderStats,
+        s: &Sphere,
+        key: f64,
+        ((lo, hi), rows): ScreenRect,
+    ) -> Option<((usize, usize), (u32, u32))> {
         let last = self.first + self.slices.len() as u32 - 1;
         let (lo, hi) = (lo.max(self.first), hi.min(last));
         if lo > hi {
@@ -1392,9 +1433,9 @@ mod tests {
     /// keeps everything in bucket 0.
     #[test]
     fn bucket_queue_takes_slots_by_bucket() {
-        // The bucket link lives in the sphere's padding (level 10's peak
-        // memory is the band arenas of these).
-        assert_eq!(std::mem::size_of::<QueuedNode>(), 56);
+        // The bucket link lives in the sphere's padding, the rectangle in
+        // 8 bytes (level 10's peak memory is the band arenas of these).
+        assert_eq!(std::mem::size_of::<QueuedNode>(), 64);
         // Node n is told apart by its sphere's index.
         let node = |n: u64| Sphere {
             index: n,
@@ -1402,32 +1443,36 @@ mod tests {
             center: glam::DVec3::ZERO,
             radius: 1.0,
         };
-        let take = |q: &mut BucketQueue| q.pop().map(|(_, s)| s.index);
+        let take = |q: &mut BucketQueue| q.pop().map(|(_, s, _)| s.index);
         let mut q = BucketQueue::default();
         q.reset(100.0, 100.0 + (QUEUE_BUCKETS - 1) as f64);
         // One bucket a unit of key: 103.2 and 103.7 share bucket 3.
         let keys = [103.2, 150.0, 103.7, 50.0, 1e9, 101.0];
         for (n, &k) in keys.iter().enumerate() {
-            q.push(k, 7, node(n as u64));
+            q.push(k, 7, node(n as u64), ((0, 0), (0, 0)));
         }
         let mut taken = vec![take(&mut q).unwrap(), take(&mut q).unwrap()];
         // The key below the range went to bucket 0 and came first; the
         // cursor is at bucket 1 now.
         assert_eq!(taken, [3, 5]);
-        q.push(10.0, 7, node(6)); // behind the cursor: taken next
+        q.push(10.0, 7, node(6), ((0, 0), (0, 0))); // behind the cursor: taken next
         while let Some(n) = take(&mut q) {
             taken.push(n);
         }
         assert_eq!(taken, [3, 5, 6, 2, 0, 1, 4]);
         // Emptied, it still takes pushes (into its last bucket).
-        q.push(120.0, 3, node(7));
-        assert_eq!(q.pop().map(|(c, s)| (c, s.index)), Some((3, 7)));
+        q.push(120.0, 3, node(7), ((16383, 2), (3, 16383)));
+        // The node comes back with its cloud and rectangle.
+        assert_eq!(
+            q.pop().map(|(c, s, rect)| (c, s.index, rect)),
+            Some((3, 7, ((16383, 2), (3, 16383))))
+        );
         assert_eq!(take(&mut q), None);
         q.reset(5.0, 5.0);
         assert_eq!(take(&mut q), None);
         q.reset(5.0, 5.0);
-        q.push(5.0, 0, node(0));
-        q.push(7.0, 0, node(1));
+        q.push(5.0, 0, node(0), ((0, 0), (0, 0)));
+        q.push(7.0, 0, node(1), ((0, 0), (0, 0)));
         assert_eq!(
             (take(&mut q), take(&mut q), take(&mut q)),
             (Some(1), Some(0), None)
