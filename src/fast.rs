@@ -383,17 +383,22 @@ const QUEUE_BUCKETS: usize = 4096;
 /// time and mispredicted. Within a bucket the order is not by key, which
 /// changes only which hits get computed (the image does not depend on the
 /// order: occlusion culls only what is behind a saturated front), and is
-/// the same on every run. Nodes stay in one arena for the band (64 bytes
-/// each, the bucket links in the sphere's padding; the key is recomputed
-/// when a node is taken: storing it put level 10's peak memory 5 MiB up).
+/// the same on every run. Nodes stay in one arena for the band, 48 bytes
+/// each: the sphere without its radius (its level gives it), its
+/// rectangle, the bucket link, and cloud and level in one word; the key
+/// is recomputed when a node is taken (stored, it measured even at
+/// level 10, and once put the peak memory 5 MiB up). Level 10's peak
+/// memory is mostly these arenas: 56-byte nodes read 58.7–60.0 MiB run
+/// alone, these 57.4–58.1.
 ///
 /// A node's screen rectangle is computed when it is pushed, not when it
 /// is taken: pushed in the loop over a parent's five children, their
 /// rectangles' square roots and divisions overlap, where taken one by one
 /// each sat on the path to the node's cull test (table1, interleaved, 9
 /// rounds: level 10 0.97 / 0.94, 1920×1080 0.97 / 0.96, level 8 0.99 /
-/// 0.96, LOD even; level 10 peak memory +1 MiB). A node off the image is
-/// never pushed.
+/// 0.96, LOD even; against that, the 48-byte node: 1920×1080 0.95 /
+/// 0.94, level 8 0.98 / 0.95, LOD 0.99 / 0.93, level 10 1.03 / 1.02). A
+/// node off the image is never pushed.
 #[derive(Default)]
 struct BucketQueue {
     /// Per bucket: its last pushed node + 1 (0: empty).
@@ -410,12 +415,16 @@ struct BucketQueue {
 /// A node in a [`BucketQueue`].
 #[derive(Clone, Copy)]
 struct QueuedNode {
-    sphere: Sphere,
-    cloud: u32,
+    /// The sphere, but for its radius, which its level gives
+    /// ([`crate::scene::FrameCloud::radius_by_level`]).
+    center: glam::DVec3,
+    index: u64,
+    /// Its screen rectangle (columns, rows: first and last).
+    rect: [u16; 4],
     /// The node pushed into its bucket before it + 1 (0: none).
     next: u32,
-    /// The sphere's screen rectangle (columns, rows: first and last).
-    rect: [u16; 4],
+    /// `cloud · 16 + level` (levels are at most 12: `config`).
+    cloud_level: u32,
 }
 
 /// A sphere's screen rectangle: (columns, rows), inclusive
@@ -450,11 +459,16 @@ impl BucketQueue {
         // must not lose a node).
         let b = (((key - self.origin) * self.scale) as usize).clamp(self.cursor, QUEUE_BUCKETS - 1);
         debug_assert!(i1.max(j1) <= u16::MAX as u32, "rectangle past u16");
+        debug_assert!(
+            sphere.level < 16 && cloud < 1 << 28,
+            "level or cloud past the packing"
+        );
         self.nodes.push(QueuedNode {
-            sphere,
-            cloud,
-            next: self.head[b],
+            center: sphere.center,
+            index: sphere.index,
             rect: [i0 as u16, i1 as u16, j0 as u16, j1 as u16],
+            next: self.head[b],
+            cloud_level: cloud << 4 | sphere.level,
         });
         self.head[b] = self.nodes.len() as u32;
     }
@@ -464,14 +478,21 @@ impl BucketQueue {
     /// `None` when empty (the cursor then rests on the last bucket, where
     /// later pushes go).
     #[inline]
-    fn pop(&mut self) -> Option<(u32, Sphere, ScreenRect)> {
+    fn pop(&mut self, radius_of: impl Fn(u32, u32) -> f64) -> Option<(u32, Sphere, ScreenRect)> {
         loop {
             let top = self.head[self.cursor];
             if top != 0 {
                 let node = self.nodes[top as usize - 1];
                 self.head[self.cursor] = node.next;
                 let [i0, i1, j0, j1] = node.rect.map(u32::from);
-                return Some((node.cloud, node.sphere, ((i0, i1), (j0, j1))));
+                let (cloud, level) = (node.cloud_level >> 4, node.cloud_level & 15);
+                let sphere = Sphere {
+                    index: node.index,
+                    level,
+                    center: node.center,
+                    radius: radius_of(cloud, level),
+                };
+                return Some((cloud, sphere, ((i0, i1), (j0, j1))));
             }
             if self.cursor == QUEUE_BUCKETS - 1 {
                 return None;
@@ -727,7 +748,9 @@ fn render_band_body<L: RunTests>(
     // nodes: their order matters more than the queue's cost (instructions,
     // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
     let queued_leaf_angle = 4.0 * proj.pixel_angle();
-    while let Some((cloud, s, rect)) = queue.pop() {
+    let radius_of =
+        |cloud: u32, level: u32| frame.clouds[cloud as usize].radius_by_level[level as usize];
+    while let Some((cloud, s, rect)) = queue.pop(radius_of) {
         // The queue's key (`BucketQueue` keeps nodes only).
         let key = entry_bound(&s);
         let ci = cloud as usize;
@@ -1433,9 +1456,8 @@ mod tests {
     /// keeps everything in bucket 0.
     #[test]
     fn bucket_queue_takes_slots_by_bucket() {
-        // The bucket link lives in the sphere's padding, the rectangle in
-        // 8 bytes (level 10's peak memory is the band arenas of these).
-        assert_eq!(std::mem::size_of::<QueuedNode>(), 64);
+        // Level 10's peak memory is the band arenas of these.
+        assert_eq!(std::mem::size_of::<QueuedNode>(), 48);
         // Node n is told apart by its sphere's index.
         let node = |n: u64| Sphere {
             index: n,
@@ -1443,7 +1465,7 @@ mod tests {
             center: glam::DVec3::ZERO,
             radius: 1.0,
         };
-        let take = |q: &mut BucketQueue| q.pop().map(|(_, s, _)| s.index);
+        let take = |q: &mut BucketQueue| q.pop(|_, _| 1.0).map(|(_, s, _)| s.index);
         let mut q = BucketQueue::default();
         q.reset(100.0, 100.0 + (QUEUE_BUCKETS - 1) as f64);
         // One bucket a unit of key: 103.2 and 103.7 share bucket 3.
@@ -1464,7 +1486,7 @@ mod tests {
         q.push(120.0, 3, node(7), ((16383, 2), (3, 16383)));
         // The node comes back with its cloud and rectangle.
         assert_eq!(
-            q.pop().map(|(c, s, rect)| (c, s.index, rect)),
+            q.pop(|_, _| 1.0).map(|(c, s, rect)| (c, s.index, rect)),
             Some((3, 7, ((16383, 2), (3, 16383))))
         );
         assert_eq!(take(&mut q), None);

@@ -141,6 +141,13 @@ impl Scene {
                     sigma_by_level: (0..=g.spec.levels)
                         .map(|k| g.spec.sigma_at_level(k))
                         .collect(),
+                    radius_by_level: (0..=g.spec.levels)
+                        .scan(root.radius, |r, _| {
+                            let here = *r;
+                            *r *= g.spec.child_scale;
+                            Some(here)
+                        })
+                        .collect(),
                 }
             })
             .collect();
@@ -164,6 +171,11 @@ pub struct FrameCloud<'a> {
     pub root: Sphere,
     /// Extinction per level (level of detail), per metre.
     pub sigma_by_level: Vec<f64>,
+    /// Radius of the spheres of each level, as the tree forms them (each
+    /// level's the one above times `child_scale`, as
+    /// [`CloudGenerator::children_with`] does), so that a sphere can be
+    /// stored by its level alone (the fast renderer's queue does).
+    pub radius_by_level: Vec<f64>,
 }
 
 /// Everything constant over one frame, in camera space (seed step 1).
@@ -278,5 +290,31 @@ impl std::ops::AddAssign for RenderStats {
         self.subtrees_culled += o.subtrees_culled;
         self.descend_ns += o.descend_ns;
         self.composite_ns += o.composite_ns;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// `radius_by_level` is, bit for bit, the radius of the spheres the
+    /// tree generates at each level (down the first and the last child).
+    #[test]
+    fn radius_by_level_is_the_trees() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let cfg = crate::config::parse(&text, "table1.yaml", &[]).unwrap();
+        let scene = cfg.scene();
+        let frame = scene.frame(cfg.camera_pose(), 0.0);
+        let cloud = &frame.clouds[0];
+        for pick in [0, 4] {
+            let mut s = cloud.root;
+            for k in 0..=cloud.generator.spec.levels {
+                assert_eq!(s.level, k);
+                assert_eq!(
+                    cloud.radius_by_level[k as usize].to_bits(),
+                    s.radius.to_bits()
+                );
+                s = frame.children(0, &s)[pick];
+            }
+        }
     }
 }
