@@ -41,7 +41,7 @@
 //!    a rectangle and cull scan of their own (`render_leaf_group`; level
 //!    10 −15%), in child order. A node that tall is culled by each ray's
 //!    own entry into its bound, not just by `|c| − R`
-//!    ([`Band::covers_open_ray`]). The final image is that of the full
+//!    (`Band::covers_open_ray`). The final image is that of the full
 //!    sort.
 //! 4. Each pixel's list is composited front to back at the end of the band,
 //!    straight into the band's columns of the frame buffer; pixels no
