@@ -373,8 +373,7 @@ struct BandTarget<'a> {
 const QUEUE_BUCKETS: usize = 4096;
 
 /// The best-first queue of a band's descent: nodes (sphere, cloud and
-/// screen rectangle) by
-/// entry bound, in buckets of 1/4096 of the roots' key range (table1:
+/// screen rectangle) by entry bound, in buckets of 1/4096 of the roots' key range (table1:
 /// 0.5 m, against level 9 nodes of ~8 m radius), last in first out within
 /// a bucket. Keys never fall below the last one taken (a child's bound
 /// sphere lies in its parent's, so its entry bound is not nearer), so a
@@ -471,6 +470,15 @@ impl BucketQueue {
             cloud_level: cloud << 4 | sphere.level,
         });
         self.head[b] = self.nodes.len() as u32;
+    }
+
+    /// [`Self::push`] of `sphere` with its entry bound and its screen
+    /// rectangle in `proj`; a sphere off the image is not queued.
+    #[inline(always)]
+    fn push_on_screen(&mut self, proj: &Projection, cloud: u32, sphere: Sphere) {
+        if let Some(rect) = proj.screen_rect(sphere.center, sphere.bound()) {
+            self.push(entry_bound(&sphere), cloud, sphere, rect);
+        }
     }
 
     /// The node of least bucket, last pushed first, as (cloud, sphere,
@@ -739,9 +747,7 @@ fn render_band_body<L: RunTests>(
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            if let Some(rect) = proj.screen_rect(cloud.root.center, cloud.root.bound()) {
-                queue.push(entry_bound(&cloud.root), ci as u32, cloud.root, rect);
-            }
+            queue.push_on_screen(proj, ci as u32, cloud.root);
         }
     }
     // Leaves of more than this angular radius (4 px) are queued like
@@ -761,10 +767,11 @@ fn render_band_body<L: RunTests>(
             sun,
             cloud: ci,
         };
-        let Some((cols, rows)) = band.open_in_rect(&mut px, &mut stats, &s, key, rect) else {
+        let leaf = frame.is_leaf(ci, &s);
+        let Some((cols, rows)) = band.open_in_rect(&mut px, &mut stats, &s, key, rect, leaf) else {
             continue;
         };
-        if frame.is_leaf(ci, &s) {
+        if leaf {
             render_leaf(&band, &mut px, cols, rows, (key, &s), &mut stats);
             continue;
         }
@@ -783,10 +790,8 @@ fn render_band_body<L: RunTests>(
                 } else {
                     // The rectangle now, while the five children's
                     // chains overlap, rather than on the critical path
-                    // when the node is taken; off the image, not queued.
-                    if let Some(rect) = proj.screen_rect(child.center, child.bound()) {
-                        queue.push(entry_bound(&child), cloud, child, rect);
-                    }
+                    // when the node is taken.
+                    queue.push_on_screen(proj, cloud, child);
                 }
             }
         }
@@ -807,7 +812,7 @@ fn render_band_body<L: RunTests>(
         // Taller parents: each leaf on its own, nearest first.
         sort_leaves(leaves);
         for &(key, leaf) in leaves.iter() {
-            let Some((cols, rows)) = band.open_rect(&mut px, &mut stats, &leaf, key) else {
+            let Some((cols, rows)) = band.open_leaf_rect(&mut px, &mut stats, &leaf, key) else {
                 continue;
             };
             render_leaf(&band, &mut px, cols, rows, (key, &leaf), &mut stats);
@@ -905,14 +910,10 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// The band rectangle (band columns, rows) of a subtree of bound `s`
-    /// and entry bound `key` with an open pixel in it; `None` when it is
-    /// off the band or every pixel it can reach is saturated in front of
-    /// it (culled). A node (not a leaf) one run tall is culled by each
-    /// ray's own entry ([`Self::covers_open_ray`]), anything else by `key`
-    /// ([`covers_open_pixel`]).
+    /// [`Self::open_in_rect`] of the leaf `s`, its screen rectangle
+    /// computed here.
     #[inline(always)]
-    fn open_rect<L: RunTests>(
+    fn open_leaf_rect<L: RunTests>(
         &self,
         px: &mut BandPixels<L>,
         stats: &mut RenderStats,
@@ -924,10 +925,15 @@ impl Band<'_> {
             .scene
             .projection
             .screen_rect(s.center, s.bound())?;
-        self.open_in_rect(px, stats, s, key, rect)
+        self.open_in_rect(px, stats, s, key, rect, true)
     }
 
-    /// [`Self::open_rect`] given the sphere's screen rectangle.
+    /// The band rectangle (band columns, rows) of a subtree of bound `s`,
+    /// entry bound `key` and screen rectangle `rect` with an open pixel in
+    /// it; `None` when it is off the band or every pixel it can reach is
+    /// saturated in front of it (culled). A node (`leaf` false) one run
+    /// tall is culled by each ray's own entry ([`Self::covers_open_ray`]),
+    /// anything else by `key` ([`covers_open_pixel`]).
     #[inline(always)]
     fn open_in_rect<L: RunTests>(
         &self,
@@ -936,6 +942,7 @@ impl Band<'_> {
         s: &Sphere,
         key: f64,
         ((lo, hi), rows): ScreenRect,
+        leaf: bool,
     ) -> Option<((usize, usize), (u32, u32))> {
         let last = self.first + self.slices.len() as u32 - 1;
         let (lo, hi) = (lo.max(self.first), hi.min(last));
@@ -946,7 +953,7 @@ impl Band<'_> {
         if !px.occlusion {
             return Some((cols, rows));
         }
-        let open = if rows.1 - rows.0 < ROW_LANES as u32 && !self.frame.is_leaf(self.cloud, s) {
+        let open = if rows.1 - rows.0 < ROW_LANES as u32 && !leaf {
             self.covers_open_ray(px, cols, rows.0 as usize, rows.1 - rows.0, s, key)
         } else {
             covers_open_pixel(px, cols, rows, key)
