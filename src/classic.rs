@@ -135,7 +135,7 @@ fn trace_pixel(
             let c = s.center;
             let r2 = s.radius * s.radius;
             let q = c.length_squared() - r2;
-            if let Some((entry, exit)) = chord(p, h2, q, r2) {
+            if let Some((entry, length)) = chord(p, h2, q, r2) {
                 stats.hits_computed += 1;
                 // The fast renderer's arithmetic: 1/r once, then products
                 // (`make_hit`).
@@ -144,7 +144,7 @@ fn trace_pixel(
                 let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
                 scratch.hits.push(make_hit(
                     entry,
-                    exit,
+                    length,
                     h2,
                     inv_r,
                     sigma,

@@ -40,12 +40,21 @@ pub fn hit_order(cloud: usize, index: u64) -> u64 {
     ((cloud as u64) << 40) | index
 }
 
-/// Entry and exit of a unit ray through a sphere (seed eq. 5 in its stable
-/// form, SPEC section 5 step 5), from:
+/// Entry and length of a unit ray's path through a sphere in front of the
+/// eye (seed eq. 5 in its stable form, SPEC section 5 step 5), from:
 /// `p` the distance along the ray to the point nearest the centre,
 /// `h2` the squared centre-to-ray distance, `q = |c|² − r²`, `r2 = r²`.
-/// Returns `(entry = max(l1, 0), l2)` or `None` when the ray misses or the
-/// sphere is wholly behind the eye.
+/// Returns `(entry = max(l1, 0), length)` or `None` when the ray misses or
+/// the sphere is wholly behind the eye.
+///
+/// The length is `2·sqrt(r² − h²)` for the eye outside (`q > 0`), and `l2`
+/// for the eye inside. SPEC section 4 step 1 writes it `l = l2 − max(l1,
+/// 0)`: the same quantity, but `l2 − l1` subtracts two distances of the
+/// sphere's order for a chord that may be a thousandth of them, and waits
+/// for the division that gives `l1`; `sq + sq` is rounded once and is
+/// ready with the square root, so the SIMD hit's exponential starts there
+/// (`lanes::hit_lanes!`; table1, interleaved rounds: level 8 −2.5 to −9%,
+/// 1920×1080 −3 to −4%, level 10 even).
 #[inline]
 pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
     // Half-chord²; tangent and missing rays carry no medium.
@@ -66,9 +75,12 @@ pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
     if l2 <= 0.0 {
         return None;
     }
+    // The eye outside: both roots in front (q > 0 and l2 > 0), the whole
+    // chord. Inside: from the eye (entry 0) to l2.
+    let length = if q > 0.0 { sq + sq } else { l2 };
     // max(l1, 0) as a select: +0 for the eye inside (never −0), the very
     // operation of the SIMD form in `lanes::hit_pair`.
-    Some((if l1 > 0.0 { l1 } else { 0.0 }, l2))
+    Some((if l1 > 0.0 { l1 } else { 0.0 }, length))
 }
 
 /// `e^(−x)` for `x ≥ 0` (an optical depth), to within a few ulp, in plain
@@ -200,8 +212,8 @@ pub(crate) const EXP2_64THS: [f64; 64] = {
 
 /// The hit of a ray on a sphere of radius `r` (given as `inv_r = 1 / r`)
 /// whose centre is at squared distance `h2` from the ray (SPEC section 4
-/// steps 1–4), given the chord from [`chord`], the extinction `sigma` and
-/// the sun cosine at the entry.
+/// steps 1–4), given the entry and path length from [`chord`], the
+/// extinction `sigma` and the sun cosine at the entry.
 ///
 /// `h / r` is formed as `h · (1/r)`, the reciprocal taken once per sphere
 /// by the caller: the division unit was the busiest part of the fast
@@ -212,14 +224,14 @@ pub(crate) const EXP2_64THS: [f64; 64] = {
 #[inline]
 pub fn make_hit(
     entry: f64,
-    exit: f64,
+    length: f64,
     h2: f64,
     inv_r: f64,
     sigma: f64,
     cos_sun: f64,
     order: u64,
 ) -> Hit {
-    let base = exp_neg(sigma * (exit - entry));
+    let base = exp_neg(sigma * length);
     // Modifier f = 1 − h/r fades the sphere towards its rim.
     let f = 1.0 - h2.sqrt() * inv_r;
     Hit {
@@ -628,12 +640,22 @@ mod tests {
     #[test]
     fn chord_of_centred_ray() {
         // Ray through the centre of a sphere of radius 10 at distance 50.
-        let (entry, exit) = chord(50.0, 0.0, 2500.0 - 100.0, 100.0).unwrap();
-        assert!((entry - 40.0).abs() < 1e-12 && (exit - 60.0).abs() < 1e-12);
-        // Eye inside: entry clamps to 0.
-        let (entry, exit) = chord(3.0, 0.0, 9.0 - 100.0, 100.0).unwrap();
+        let (entry, length) = chord(50.0, 0.0, 2500.0 - 100.0, 100.0).unwrap();
+        assert!((entry - 40.0).abs() < 1e-12 && length == 20.0);
+        // Eye inside: entry clamps to 0, the length is to the exit.
+        let (entry, length) = chord(3.0, 0.0, 9.0 - 100.0, 100.0).unwrap();
         assert_eq!(entry, 0.0);
-        assert!((exit - 13.0).abs() < 1e-12);
+        assert!((length - 13.0).abs() < 1e-12);
+        // Inside, looking away from the centre: 10 − 3 of medium ahead.
+        let (entry, length) = chord(-3.0, 0.0, 9.0 - 100.0, 100.0).unwrap();
+        assert_eq!(entry, 0.0);
+        assert!((length - 7.0).abs() < 1e-12);
+        // A chord a millionth of the distance: exactly the half-chords'
+        // sum, where l2 − l1 would keep about half the digits.
+        let (r, d) = (1.0, 1e6);
+        let h2 = r * r * 0.75; // half-chord 0.5
+        let (_, length) = chord(d, h2, d * d + h2 - r * r, r * r).unwrap();
+        assert_eq!(length, 1.0);
         // Wholly behind.
         assert!(chord(-50.0, 0.0, 2400.0, 100.0).is_none());
         // Miss.

@@ -467,9 +467,9 @@ pub fn hit_row(s: &SliceSphere, cg: f64, sg: f64) -> Option<(f64, f64, f64)> {
     let p = s.a * cg + s.b * sg;
     let e = s.a * sg - s.b * cg;
     let h2 = s.d2 + e * e;
-    let (entry, exit) = crate::composite::chord(p, h2, s.q, s.r2)?;
+    let (entry, length) = crate::composite::chord(p, h2, s.q, s.r2)?;
     let cos_sun = (entry * (cg * s.sun_a + sg * s.sun_y) - s.c_sun) * s.inv_r;
-    let hit = crate::composite::make_hit(entry, exit, h2, s.inv_r, s.sigma, cos_sun, 0);
+    let hit = crate::composite::make_hit(entry, length, h2, s.inv_r, s.sigma, cos_sun, 0);
     Some((entry, hit.transmittance, cos_sun))
 }
 
@@ -557,9 +557,19 @@ macro_rules! hit_lanes {
         // Sun cosine at the entry point.
         let w_sun = add(mul(cg, splat(s.sun_a)), mul(sg, splat(s.sun_y)));
         let cos_sun = mul(sub(mul(entry, w_sun), splat(s.c_sun)), splat(s.inv_r));
-        // exp(−σ (exit − entry)) as `composite::exp_neg`.
+        // exp(−σ · length) as `composite::exp_neg`, the length as
+        // `composite::chord`'s: for the eye outside (a sphere's q > 0,
+        // nearly always) `(2σ)·sq`, the bits of `σ·(sq + sq)` (doubling
+        // is exact; below the normal range, where they may differ in the
+        // last place, `exp_neg` gives 1 for both), so the exponential
+        // waits for the square root only, not for the division and
+        // selects of the entry.
         let k = crate::composite::EXP_NEG_CONSTANTS;
-        let x = mul(splat(s.sigma), sub(l2, entry));
+        let x = if s.q > 0.0 {
+            mul(splat(s.sigma + s.sigma), sq)
+        } else {
+            mul(splat(s.sigma), l2)
+        };
         let y = sub(zero, min(max(x, zero), splat(708.0)));
         let t = add(mul(y, splat(k.inv_ln2_64)), splat(k.round));
         let m_f = sub(t, splat(k.round));
@@ -942,11 +952,11 @@ mod tests {
         assert!(indices.iter().all(|&b| b), "every exp table index met");
     }
 
-    /// Exit minus entry of the ray on `s` (0 where it misses).
+    /// The path length of the ray through `s` (0 where it misses).
     fn chord_length(s: &SliceSphere, cg: f64, sg: f64) -> f64 {
         let p = s.a * cg + s.b * sg;
         let e = s.a * sg - s.b * cg;
-        crate::composite::chord(p, s.d2 + e * e, s.q, s.r2).map_or(0.0, |(l1, l2)| l2 - l1)
+        crate::composite::chord(p, s.d2 + e * e, s.q, s.r2).map_or(0.0, |(_, length)| length)
     }
 
     /// The SIMD forms give exactly the plain forms' masks and maxima,
