@@ -34,9 +34,10 @@
 //!    order changes which hits are computed, never the image); depth
 //!    first, nearest child first, computed 1.5× the hits (table1 level 8: 0.71 M against
 //!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
-//!    node's leaf children under 4 px are rendered when it is taken,
+//!    node's leaf children under 3 px are rendered when it is taken,
 //!    nearest first (a few more hits, much less queue work: level 10 −22%
-//!    instructions, level 8 −7%); under a node one run of rows tall they
+//!    instructions; level 8's 3.5 px leaves are queued, 7% fewer hits and
+//!    5–8% faster); under a node one run of rows tall they
 //!    are rendered together over its rectangle, column by column, without
 //!    a rectangle and cull scan of their own (`render_leaf_group`; level
 //!    10 −15%), in child order. A node that tall is culled by each ray's
@@ -750,10 +751,16 @@ fn render_band_body<L: RunTests>(
             queue.push_on_screen(proj, ci as u32, cloud.root);
         }
     }
-    // Leaves of more than this angular radius (4 px) are queued like
-    // nodes: their order matters more than the queue's cost (instructions,
-    // table1: level 6 −6% queued; level 8, 3.5 px, +1.5%; level 10 +12%).
-    let queued_leaf_angle = 4.0 * proj.pixel_angle();
+    // Leaves of more than this angular radius (3 px) are queued like
+    // nodes: their order matters more than the queue's cost. Table1
+    // (interleaved rounds, session 9): level 8's leaves (~3.5 px) queued
+    // compute 7.4% fewer hits (508 → 471 k) and take 0.92 (two threads) /
+    // 0.945 (one) of the time they took rendered at their parent's turn
+    // (the 4 px of sessions 3–8, chosen by instructions: level 8 +1.5%
+    // then); queued from 2 px, 0.92–0.95 on one thread but 1.01–1.03 on
+    // two; level 10's ~1.4 px leaves queued compute 7% fewer hits but
+    // take 1.2× as long.
+    let queued_leaf_angle = 3.0 * proj.pixel_angle();
     let radius_of =
         |cloud: u32, level: u32| frame.clouds[cloud as usize].radius_by_level[level as usize];
     while let Some((cloud, s, rect)) = queue.pop(radius_of) {
