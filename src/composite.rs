@@ -295,6 +295,43 @@ impl PixelAccumulator {
         self.opaque
     }
 
+    /// Composites `hits` into a fresh accumulator when they are sorted and
+    /// their product first reaches `min_transmittance` (> 0) at the last
+    /// one — a list the fast renderer cut at its saturating hit: the very
+    /// operations of [`Self::add`] hit by hit, so the same bits, with the
+    /// first hit's depth and the early exit taken once instead of tested
+    /// at every hit.
+    #[inline]
+    pub fn add_saturated(
+        &mut self,
+        hits: &[Hit],
+        shading: &crate::scene::Shading,
+        min_transmittance: f64,
+    ) {
+        debug_assert!(self.depth == f64::INFINITY && self.transmittance == 1.0);
+        let Some(first) = hits.first() else { return };
+        self.depth = first.entry;
+        for hit in hits {
+            debug_assert!(
+                self.transmittance > min_transmittance,
+                "saturated before the last hit"
+            );
+            let c = shading.color(hit.cos_sun);
+            let w = (1.0 - hit.transmittance) * self.transmittance;
+            self.rgb[0] += c[0] * w;
+            self.rgb[1] += c[1] * w;
+            self.rgb[2] += c[2] * w;
+            self.transmittance *= hit.transmittance;
+        }
+        debug_assert!(
+            self.transmittance <= min_transmittance,
+            "not saturated at the last hit"
+        );
+        let k = 1.0 / (1.0 - self.transmittance);
+        self.rgb = [self.rgb[0] * k, self.rgb[1] * k, self.rgb[2] * k];
+        self.opaque = true;
+    }
+
     /// The final pixel: premultiplied RGBA and depth (SPEC section 4 step 8).
     #[inline]
     pub fn resolve(&self) -> ([f32; 4], f32) {
@@ -660,6 +697,56 @@ mod tests {
         assert!(chord(-50.0, 0.0, 2400.0, 100.0).is_none());
         // Miss.
         assert!(chord(50.0, 101.0, 2400.0, 100.0).is_none());
+    }
+
+    /// A sorted list cut at its saturating hit composites to the bits
+    /// `add` gives hit by hit, with the depth, colour, opacity and count.
+    #[test]
+    fn saturated_list_composites_as_hit_by_hit() {
+        let mut next = crate::test_rng::xorshift(0x2545_f491_4f6c_dd1d);
+        let mut unit = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        let shading = Shading::default();
+        let min_t = 0.2;
+        let mut checked = 0;
+        for case in 0..2000 {
+            let mut hits: Vec<Hit> = (0..1 + case % 30)
+                .map(|k| Hit {
+                    entry: 100.0 * unit(),
+                    order: k as u64,
+                    transmittance: 0.3 + 0.7 * unit(),
+                    cos_sun: 2.0 * unit() - 1.0,
+                })
+                .collect();
+            sort_hits(&mut hits);
+            // Cut after the hit where the product first reaches min_t.
+            let mut t = 1.0;
+            let Some(last) = hits.iter().position(|h| {
+                t *= h.transmittance;
+                t <= min_t
+            }) else {
+                continue;
+            };
+            hits.truncate(last + 1);
+            let mut one_by_one = PixelAccumulator::default();
+            let mut added = 0;
+            for h in &hits {
+                added += 1;
+                if one_by_one.add(h, &shading, min_t) {
+                    break;
+                }
+            }
+            let mut at_once = PixelAccumulator::default();
+            at_once.add_saturated(&hits, &shading, min_t);
+            assert_eq!(added, hits.len());
+            assert_eq!(at_once.resolve(), one_by_one.resolve());
+            assert_eq!(
+                at_once.rgb.map(f64::to_bits),
+                one_by_one.rgb.map(f64::to_bits)
+            );
+            assert!(at_once.opaque && one_by_one.opaque);
+            checked += 1;
+        }
+        assert!(checked > 1000, "{checked} saturated lists");
     }
 
     #[test]

@@ -866,12 +866,18 @@ fn render_band_body<L: RunTests>(
             let mut acc = PixelAccumulator::default();
             if px.saturation[k] == f64::INFINITY {
                 sort_hits(&mut px.hits[k]);
-            }
-            for hit in px.hits[k].iter() {
-                stats.hits_composited += 1;
-                if acc.add(hit, &frame.scene.shading, min_t) {
-                    break;
+                for hit in px.hits[k].iter() {
+                    stats.hits_composited += 1;
+                    if acc.add(hit, &frame.scene.shading, min_t) {
+                        break;
+                    }
                 }
+            } else {
+                // Saturated: sorted and cut at the hit where the product
+                // first reaches min_t (`BandPixels::insert`), which is
+                // where `add` would exit.
+                acc.add_saturated(&px.hits[k], &frame.scene.shading, min_t);
+                stats.hits_composited += px.hits[k].len() as u64;
             }
             px.hits[k].clear();
             px.saturation[k] = f64::INFINITY;
