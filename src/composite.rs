@@ -281,18 +281,30 @@ impl PixelAccumulator {
         if self.depth == f64::INFINITY {
             self.depth = hit.entry;
         }
+        self.blend(hit, shading);
+        if self.transmittance <= min_transmittance {
+            self.exit();
+        }
+        self.opaque
+    }
+
+    /// `C += c_i (1 − T_i') Π_{k<i} T_k'`, then `Π *= T_i'`.
+    #[inline(always)]
+    fn blend(&mut self, hit: &Hit, shading: &crate::scene::Shading) {
         let c = shading.color(hit.cos_sun);
         let w = (1.0 - hit.transmittance) * self.transmittance;
         self.rgb[0] += c[0] * w;
         self.rgb[1] += c[1] * w;
         self.rgb[2] += c[2] * w;
         self.transmittance *= hit.transmittance;
-        if self.transmittance <= min_transmittance {
-            let k = 1.0 / (1.0 - self.transmittance);
-            self.rgb = [self.rgb[0] * k, self.rgb[1] * k, self.rgb[2] * k];
-            self.opaque = true;
-        }
-        self.opaque
+    }
+
+    /// The early exit: opaque, the colour renormalised by `1 / (1 − Π)`.
+    #[inline(always)]
+    fn exit(&mut self) {
+        let k = 1.0 / (1.0 - self.transmittance);
+        self.rgb = [self.rgb[0] * k, self.rgb[1] * k, self.rgb[2] * k];
+        self.opaque = true;
     }
 
     /// Composites `hits` into a fresh accumulator when they are sorted and
@@ -316,20 +328,13 @@ impl PixelAccumulator {
                 self.transmittance > min_transmittance,
                 "saturated before the last hit"
             );
-            let c = shading.color(hit.cos_sun);
-            let w = (1.0 - hit.transmittance) * self.transmittance;
-            self.rgb[0] += c[0] * w;
-            self.rgb[1] += c[1] * w;
-            self.rgb[2] += c[2] * w;
-            self.transmittance *= hit.transmittance;
+            self.blend(hit, shading);
         }
         debug_assert!(
             self.transmittance <= min_transmittance,
             "not saturated at the last hit"
         );
-        let k = 1.0 / (1.0 - self.transmittance);
-        self.rgb = [self.rgb[0] * k, self.rgb[1] * k, self.rgb[2] * k];
-        self.opaque = true;
+        self.exit();
     }
 
     /// The final pixel: premultiplied RGBA and depth (SPEC section 4 step 8).
