@@ -55,6 +55,12 @@ pub fn hit_order(cloud: usize, index: u64) -> u64 {
 /// ready with the square root, so the SIMD hit's exponential starts there
 /// (`lanes::hit_lanes!`; table1, interleaved rounds: level 8 −2.5 to −9%,
 /// 1920×1080 −3 to −4%, level 10 even).
+///
+/// The entry likewise: the seed's stable form (`l1 = q / (p + sq)`) is
+/// kept for the eye within `2r` of the centre, where `p − sq` could
+/// cancel; farther away `p − sq` loses at most one bit and spares the
+/// division, which sat between the square root and the hit's store
+/// (level 6 −4 to −5%, 1920×1080 −2 to −5%, level 10 −1 to −3%).
 #[inline]
 pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
     // Half-chord²; tangent and missing rays carry no medium.
@@ -63,7 +69,20 @@ pub fn chord(p: f64, h2: f64, q: f64, r2: f64) -> Option<(f64, f64)> {
         return None;
     }
     let sq = disc.sqrt();
-    // l1·l2 = q: take the root without cancellation, derive the other.
+    if q > 3.0 * r2 {
+        // The eye more than 2r from the centre: both roots in front or
+        // both behind, by the sign of p. In front, p² − sq² = q > 3 sq²
+        // gives p > 2 sq, so `p − sq` loses at most a bit to cancellation
+        // and needs no division (nearly every sphere of a cloud seen from
+        // outside it: the SIMD hit's entry then waits for the square root
+        // only).
+        if p <= 0.0 {
+            return None;
+        }
+        return Some((p - sq, sq + sq));
+    }
+    // Near or inside: l1·l2 = q, the root without cancellation first, the
+    // other derived.
     let (l1, l2) = if p > 0.0 {
         let l2 = p + sq;
         (q / l2, l2)
@@ -752,6 +771,37 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 1000, "{checked} saturated lists");
+    }
+
+    /// The eye more than 2r away: the entry `p − sq` is the stable
+    /// quotient `q / (p + sq)` to within a few ulp (a bit lost at most);
+    /// nearer, the quotient itself.
+    #[test]
+    fn far_entry_agrees_with_the_stable_quotient() {
+        let mut next = crate::test_rng::xorshift(0x853c_49e6_748f_ea9b);
+        let mut unit = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut far = 0;
+        for _ in 0..20_000 {
+            let r = 0.1 + 100.0 * unit();
+            let dist = r * (1.01 + 3.0 * unit());
+            let h2 = (r * unit()).powi(2);
+            let p = (dist * dist - h2).sqrt();
+            let (q, r2) = (dist * dist - r * r, r * r);
+            let (entry, length) = chord(p, h2, q, r2).unwrap();
+            let sq = (r2 - h2).sqrt();
+            let stable = q / (p + sq);
+            if q > 3.0 * r2 {
+                far += 1;
+                assert!(
+                    (entry - stable).abs() <= 4.0 * f64::EPSILON * stable,
+                    "{entry} {stable}"
+                );
+            } else {
+                assert_eq!(entry, stable);
+            }
+            assert_eq!(length, sq + sq);
+        }
+        assert!((10_000..17_000).contains(&far), "{far}");
     }
 
     #[test]

@@ -540,36 +540,42 @@ macro_rules! hit_lanes {
         let p = add(mul(a, cg), mul(b, sg));
         let e = sub(mul(a, sg), mul(b, cg));
         let h2 = add(splat(s.d2), mul(e, e));
-        // The stable chord (`composite::chord`): both roots from the one
-        // without cancellation, chosen by the sign of p.
+        // The chord as `composite::chord`, by the same per-sphere choice.
         let disc = sub(splat(s.r2), h2);
         let meets = gt(disc, zero);
         let sq = sqrt(disc);
-        let forward = gt(p, zero);
-        let far = select(forward, add(p, sq), sub(p, sq));
-        let near = div(splat(s.q), far);
-        let l1 = select(forward, near, far);
-        let l2 = select(forward, far, near);
-        let valid = mask_and(meets, gt(l2, zero));
-        // max(l1, 0): the second operand (+0) where l1 is NaN or ≤ 0, as
-        // the scalar select.
-        let entry = max(l1, zero);
+        // exp(−σ · length): for the eye outside (q > 0, nearly always)
+        // `(2σ)·sq`, the bits of `σ·(sq + sq)` (doubling is exact; below
+        // the normal range, where they may differ in the last place,
+        // `exp_neg` gives 1 for both), so the exponential waits for the
+        // square root only.
+        let sigma_2sq = || mul(splat(s.sigma + s.sigma), sq);
+        let (valid, entry, x) = if s.q > 3.0 * s.r2 {
+            // The eye more than 2r away: entry `p − sq`, in front where
+            // p > 0; no division.
+            (mask_and(meets, gt(p, zero)), sub(p, sq), sigma_2sq())
+        } else {
+            // Near or inside: both roots from the one without
+            // cancellation, chosen by the sign of p.
+            let forward = gt(p, zero);
+            let far = select(forward, add(p, sq), sub(p, sq));
+            let near = div(splat(s.q), far);
+            let l1 = select(forward, near, far);
+            let l2 = select(forward, far, near);
+            let x = if s.q > 0.0 {
+                sigma_2sq()
+            } else {
+                mul(splat(s.sigma), l2)
+            };
+            // max(l1, 0): the second operand (+0) where l1 is NaN or
+            // ≤ 0, as the scalar select.
+            (mask_and(meets, gt(l2, zero)), max(l1, zero), x)
+        };
         // Sun cosine at the entry point.
         let w_sun = add(mul(cg, splat(s.sun_a)), mul(sg, splat(s.sun_y)));
         let cos_sun = mul(sub(mul(entry, w_sun), splat(s.c_sun)), splat(s.inv_r));
-        // exp(−σ · length) as `composite::exp_neg`, the length as
-        // `composite::chord`'s: for the eye outside (a sphere's q > 0,
-        // nearly always) `(2σ)·sq`, the bits of `σ·(sq + sq)` (doubling
-        // is exact; below the normal range, where they may differ in the
-        // last place, `exp_neg` gives 1 for both), so the exponential
-        // waits for the square root only, not for the division and
-        // selects of the entry.
+        // exp(−x) as `composite::exp_neg`.
         let k = crate::composite::EXP_NEG_CONSTANTS;
-        let x = if s.q > 0.0 {
-            mul(splat(s.sigma + s.sigma), sq)
-        } else {
-            mul(splat(s.sigma), l2)
-        };
         let y = sub(zero, min(max(x, zero), splat(708.0)));
         let t = add(mul(y, splat(k.inv_ln2_64)), splat(k.round));
         let m_f = sub(t, splat(k.round));
