@@ -819,7 +819,11 @@ fn render_band_body<L: RunTests>(
         // Taller parents: each leaf on its own, nearest first.
         sort_leaves(leaves);
         for &(key, leaf) in leaves.iter() {
-            let Some((cols, rows)) = band.open_leaf_rect(&mut px, &mut stats, &leaf, key) else {
+            let Some(rect) = proj.screen_rect(leaf.center, leaf.bound()) else {
+                continue;
+            };
+            let Some((cols, rows)) = band.open_in_rect(&mut px, &mut stats, &leaf, key, rect, true)
+            else {
                 continue;
             };
             render_leaf(&band, &mut px, cols, rows, (key, &leaf), &mut stats);
@@ -923,24 +927,6 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// [`Self::open_in_rect`] of the leaf `s`, its screen rectangle
-    /// computed here.
-    #[inline(always)]
-    fn open_leaf_rect<L: RunTests>(
-        &self,
-        px: &mut BandPixels<L>,
-        stats: &mut RenderStats,
-        s: &Sphere,
-        key: f64,
-    ) -> Option<((usize, usize), (u32, u32))> {
-        let rect = self
-            .frame
-            .scene
-            .projection
-            .screen_rect(s.center, s.bound())?;
-        self.open_in_rect(px, stats, s, key, rect, true)
-    }
-
     /// The band rectangle (band columns, rows) of a subtree of bound `s`,
     /// entry bound `key` and screen rectangle `rect` with an open pixel in
     /// it; `None` when it is off the band or every pixel it can reach is
