@@ -148,6 +148,9 @@ impl Scene {
                             Some(here)
                         })
                         .collect(),
+                    stand_in_scale_by_level: (0..=g.spec.levels)
+                        .map(|k| LOD_EXTENT_PER_LEVEL.powi((g.spec.levels - k) as i32))
+                        .collect(),
                 }
             })
             .collect();
@@ -176,6 +179,12 @@ pub struct FrameCloud<'a> {
     /// [`CloudGenerator::children_with`] does), so that a sphere can be
     /// stored by its level alone (the fast renderer's queue does).
     pub radius_by_level: Vec<f64>,
+    /// Per level k, the factor a level-of-detail stand-in's radius is
+    /// scaled by, `LOD_EXTENT_PER_LEVEL^(K−k)` (1 at K):
+    /// [`FrameSetup::leaf_sphere`] reads it rather than calling `powi`,
+    /// which the compiler evaluated for every leaf, stand-in or not (0.4%
+    /// of table1 level 10 exact, by time).
+    pub stand_in_scale_by_level: Vec<f64>,
 }
 
 /// Everything constant over one frame, in camera space (seed step 1).
@@ -211,12 +220,9 @@ impl FrameSetup<'_> {
     /// sphere itself (its full bound), so culling is unchanged.
     #[inline]
     pub fn leaf_sphere(&self, cloud: usize, s: &Sphere) -> Sphere {
-        let k = self.clouds[cloud].generator.spec.levels;
-        if s.level >= k {
-            return *s;
-        }
+        // Level K's factor is 1: the product is `s.radius` exactly.
         Sphere {
-            radius: s.radius * LOD_EXTENT_PER_LEVEL.powi((k - s.level) as i32),
+            radius: s.radius * self.clouds[cloud].stand_in_scale_by_level[s.level as usize],
             ..*s
         }
     }
