@@ -9,7 +9,7 @@
 //! SSE2 forms or AVX ones (four rows per instruction) for the build of the
 //! hot loops that runs. (An AVX-512 form, one register per run, called out
 //! of line from the baseline build, measured no faster and was dropped.)
-//! The hit arithmetic on lanes ([`hit_pair`], [`RunTests::hit_quad`]) is
+//! The run tests and the hit arithmetic on lanes ([`hit_pair`], [`RunTests::hit_quad`]) are
 //! written once, in `hit_lanes!`, over per-width primitives, so the SSE2
 //! pair and the AVX quad cannot drift apart.
 
@@ -222,11 +222,14 @@ mod avx {
     use crate::composite::EXP2_64THS;
     use std::arch::x86_64::*;
 
+    /// Rows per register.
+    const WIDTH: usize = 4;
+
     /// Rows `k .. k + 4` of a run in one unaligned load (`_mm256_set_pd`
     /// of the four was sometimes compiled as five shuffles and blends).
     #[inline]
     #[target_feature(enable = "avx")]
-    fn quad(v: &Run, k: usize) -> __m256d {
+    fn load(v: &Run, k: usize) -> V {
         let four: &[f64; 4] = v[k..k + 4].try_into().unwrap();
         // SAFETY: `four` is a live reference to 4 contiguous f64, so the
         // 32 bytes read are in bounds and initialised; `loadu` has no
@@ -235,69 +238,16 @@ mod avx {
         unsafe { _mm256_loadu_pd(four.as_ptr()) }
     }
 
+    /// The largest of the four lanes: high half onto low, then the pair.
     #[inline]
     #[target_feature(enable = "avx")]
-    pub fn open_rows(key: f64, saturation: &Run) -> u32 {
-        let key = _mm256_set1_pd(key);
-        let mut bits = 0;
-        for k in (0..saturation.len()).step_by(4) {
-            // `key <= sat`, false on NaN (ordered, quiet), as the plain `<=`.
-            let open = _mm256_cmp_pd::<_CMP_LE_OQ>(key, quad(saturation, k));
-            bits |= (_mm256_movemask_pd(open) as u32) << k;
-        }
-        bits
-    }
-
-    #[inline]
-    #[target_feature(enable = "avx")]
-    pub fn run_max(saturation: &Run) -> f64 {
-        let mut m = _mm256_set1_pd(f64::NEG_INFINITY);
-        for k in (0..saturation.len()).step_by(4) {
-            m = _mm256_max_pd(quad(saturation, k), m);
-        }
-        // Fold the four lanes: high half onto low, then the pair.
+    fn max_lane(m: V) -> f64 {
         let m2 = _mm_max_pd(_mm256_castpd256_pd128(m), _mm256_extractf128_pd::<1>(m));
         let hi = _mm_unpackhi_pd(m2, m2);
         _mm_cvtsd_f64(_mm_max_sd(m2, hi))
     }
 
-    #[inline]
-    #[target_feature(enable = "avx")]
-    pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
-        let (a, b, d2, r2) = (
-            _mm256_set1_pd(a),
-            _mm256_set1_pd(b),
-            _mm256_set1_pd(d2),
-            _mm256_set1_pd(r2),
-        );
-        let mut bits = 0;
-        for k in (0..cos_g.len()).step_by(4) {
-            let e = _mm256_sub_pd(
-                _mm256_mul_pd(a, quad(sin_g, k)),
-                _mm256_mul_pd(b, quad(cos_g, k)),
-            );
-            let h2 = _mm256_add_pd(d2, _mm256_mul_pd(e, e));
-            // `h2 < r2`, false on NaN, as the plain `<`.
-            bits |= (_mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(h2, r2)) as u32) << k;
-        }
-        bits
-    }
-
-    #[inline]
-    #[target_feature(enable = "avx")]
-    pub fn entry_open_rows(
-        ball: (f64, f64, f64, f64),
-        saturation: &Run,
-        cos_g: &Run,
-        sin_g: &Run,
-    ) -> u32 {
-        let mut bits = 0;
-        for k in (0..cos_g.len()).step_by(4) {
-            let (sat, cg, sg) = (quad(saturation, k), quad(cos_g, k), quad(sin_g, k));
-            bits |= super::entry_lanes!(ball, sat, cg, sg) << k;
-        }
-        bits
-    }
+    super::run_tests!("avx");
 
     /// The four lanes of a register.
     #[inline]
@@ -333,7 +283,7 @@ mod avx {
         }
     }
 
-    // The primitives of `hit_lanes!` on four f64 lanes: per lane the
+    // The primitives of `hit_lanes!` and `run_tests!` on four f64 lanes: per lane the
     // scalar code's IEEE operation (compares ordered and quiet: false on
     // NaN, as Rust's `>`).
     type V = __m256d;
@@ -345,27 +295,18 @@ mod avx {
         mul = _mm256_mul_pd,
         div = _mm256_div_pd,
         max = _mm256_max_pd,
-        min = _mm256_min_pd
+        min = _mm256_min_pd,
+        gt = _mm256_cmp_pd::<_CMP_GT_OQ>,
+        le = _mm256_cmp_pd::<_CMP_LE_OQ>,
+        lt = _mm256_cmp_pd::<_CMP_LT_OQ>;
+        splat(f64) = _mm256_set1_pd,
+        sqrt(V) = _mm256_sqrt_pd
     );
+    /// Bit k: lane k of `a` has its sign bit set.
     #[inline]
     #[target_feature(enable = "avx")]
-    fn splat(x: f64) -> V {
-        _mm256_set1_pd(x)
-    }
-    #[inline]
-    #[target_feature(enable = "avx")]
-    fn sqrt(a: V) -> V {
-        _mm256_sqrt_pd(a)
-    }
-    #[inline]
-    #[target_feature(enable = "avx")]
-    fn gt(a: V, b: V) -> V {
-        _mm256_cmp_pd::<_CMP_GT_OQ>(a, b)
-    }
-    #[inline]
-    #[target_feature(enable = "avx")]
-    fn le(a: V, b: V) -> V {
-        _mm256_cmp_pd::<_CMP_LE_OQ>(a, b)
+    fn sign_bits(a: V) -> u32 {
+        _mm256_movemask_pd(a) as u32
     }
     /// Bit k: lane k of `a & b` has its sign bit set.
     #[inline]
@@ -486,10 +427,15 @@ pub fn hit_pair(s: &SliceSphere, cos_g: [f64; 2], sin_g: [f64; 2]) -> HitPair {
     portable::hit_pair(s, cos_g, sin_g)
 }
 
-/// Two-operand primitives of `hit_lanes!` over the invoking module's
-/// vector type `V`: `name = intrinsic`, each built for `$feature`.
+/// Primitives of `hit_lanes!` and `run_tests!` over the invoking module's
+/// vector type `V`: two-operand ones `name = intrinsic`, then one-operand
+/// ones `name(argument type) = intrinsic`, each built for `$feature`.
 macro_rules! lane_ops {
-    ($feature:literal, $($name:ident = $intrinsic:ident),*) => {
+    (
+        $feature:literal,
+        $($name:ident = $intrinsic:path),*;
+        $($unary:ident($arg:ty) = $unary_intrinsic:path),*
+    ) => {
         $(
             #[inline]
             #[target_feature(enable = $feature)]
@@ -497,9 +443,81 @@ macro_rules! lane_ops {
                 $intrinsic(a, b)
             }
         )*
+        $(
+            #[inline]
+            #[target_feature(enable = $feature)]
+            fn $unary(a: $arg) -> V {
+                $unary_intrinsic(a)
+            }
+        )*
     };
 }
 use lane_ops;
+
+/// The run tests ([`open_rows`], [`run_max`], [`near_rows`],
+/// [`entry_open_rows`]) of one SIMD width, written once for both builds
+/// over the primitives of the module that invokes it: `WIDTH` rows a
+/// register, `load` (rows `k ..` of a run), `splat`, `add`, `sub`, `mul`,
+/// `max`, `le`, `lt` (ordered: false on NaN, as Rust's compares),
+/// `sign_bits` and `max_lane`; each function is built for `$feature`. The
+/// same IEEE operations in the same order as the plain forms, so the same
+/// masks and maxima.
+macro_rules! run_tests {
+    ($feature:literal) => {
+        #[inline]
+        #[target_feature(enable = $feature)]
+        pub fn open_rows(key: f64, saturation: &Run) -> u32 {
+            let key = splat(key);
+            let mut bits = 0;
+            for k in (0..saturation.len()).step_by(WIDTH) {
+                // `key <= sat`, false on NaN, as the plain `<=`.
+                bits |= sign_bits(le(key, load(saturation, k))) << k;
+            }
+            bits
+        }
+
+        #[inline]
+        #[target_feature(enable = $feature)]
+        pub fn run_max(saturation: &Run) -> f64 {
+            let mut m = splat(f64::NEG_INFINITY);
+            for k in (0..saturation.len()).step_by(WIDTH) {
+                m = max(load(saturation, k), m);
+            }
+            max_lane(m)
+        }
+
+        #[inline]
+        #[target_feature(enable = $feature)]
+        pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
+            let (a, b, d2, r2) = (splat(a), splat(b), splat(d2), splat(r2));
+            let mut bits = 0;
+            for k in (0..cos_g.len()).step_by(WIDTH) {
+                let e = sub(mul(a, load(sin_g, k)), mul(b, load(cos_g, k)));
+                let h2 = add(d2, mul(e, e));
+                // `h2 < r2`, false on NaN, as the plain `<`.
+                bits |= sign_bits(lt(h2, r2)) << k;
+            }
+            bits
+        }
+
+        #[inline]
+        #[target_feature(enable = $feature)]
+        pub fn entry_open_rows(
+            ball: (f64, f64, f64, f64),
+            saturation: &Run,
+            cos_g: &Run,
+            sin_g: &Run,
+        ) -> u32 {
+            let mut bits = 0;
+            for k in (0..cos_g.len()).step_by(WIDTH) {
+                let (sat, cg, sg) = (load(saturation, k), load(cos_g, k), load(sin_g, k));
+                bits |= super::entry_lanes!(ball, sat, cg, sg) << k;
+            }
+            bits
+        }
+    };
+}
+use run_tests;
 
 /// [`entry_open_rows`]' arithmetic for the lanes of one register: the
 /// ball `(a, b, d2, r2)` against the saturation depths `sat` of rays
@@ -681,68 +699,25 @@ mod sse2 {
     use crate::composite::EXP2_64THS;
     use std::arch::x86_64::*;
 
+    /// Rows per register.
+    const WIDTH: usize = 2;
+
+    /// Rows `k, k + 1` of a run.
     #[inline]
     #[target_feature(enable = "sse2")]
-    fn pair(v: &Run, k: usize) -> __m128d {
+    fn load(v: &Run, k: usize) -> V {
         _mm_set_pd(v[k + 1], v[k])
     }
 
+    /// The larger of the two lanes.
     #[inline]
     #[target_feature(enable = "sse2")]
-    pub fn open_rows(key: f64, saturation: &Run) -> u32 {
-        let key = _mm_set1_pd(key);
-        let mut bits = 0;
-        for k in (0..saturation.len()).step_by(2) {
-            let open = _mm_cmple_pd(key, pair(saturation, k));
-            bits |= (_mm_movemask_pd(open) as u32) << k;
-        }
-        bits
-    }
-
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    pub fn run_max(saturation: &Run) -> f64 {
-        let mut m = _mm_set1_pd(f64::NEG_INFINITY);
-        for k in (0..saturation.len()).step_by(2) {
-            m = _mm_max_pd(pair(saturation, k), m);
-        }
+    fn max_lane(m: V) -> f64 {
         let hi = _mm_unpackhi_pd(m, m);
         _mm_cvtsd_f64(_mm_max_sd(m, hi))
     }
 
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
-        let (a, b, d2, r2) = (
-            _mm_set1_pd(a),
-            _mm_set1_pd(b),
-            _mm_set1_pd(d2),
-            _mm_set1_pd(r2),
-        );
-        let mut bits = 0;
-        for k in (0..cos_g.len()).step_by(2) {
-            let e = _mm_sub_pd(_mm_mul_pd(a, pair(sin_g, k)), _mm_mul_pd(b, pair(cos_g, k)));
-            let h2 = _mm_add_pd(d2, _mm_mul_pd(e, e));
-            bits |= (_mm_movemask_pd(_mm_cmplt_pd(h2, r2)) as u32) << k;
-        }
-        bits
-    }
-
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    pub fn entry_open_rows(
-        ball: (f64, f64, f64, f64),
-        saturation: &Run,
-        cos_g: &Run,
-        sin_g: &Run,
-    ) -> u32 {
-        let mut bits = 0;
-        for k in (0..cos_g.len()).step_by(2) {
-            let (sat, cg, sg) = (pair(saturation, k), pair(cos_g, k), pair(sin_g, k));
-            bits |= super::entry_lanes!(ball, sat, cg, sg) << k;
-        }
-        bits
-    }
+    super::run_tests!("sse2");
 
     /// [`super::hit_row`] in two lanes; every step is the scalar one's
     /// (the `hit_lanes!` body, shared with the AVX quad).
@@ -760,7 +735,8 @@ mod sse2 {
         }
     }
 
-    // The primitives of `hit_lanes!` on two f64 lanes (as the AVX ones).
+    // The primitives of `hit_lanes!` and `run_tests!` on two f64 lanes (as
+    // the AVX ones).
     type V = __m128d;
     type I = __m128i;
     super::lane_ops!(
@@ -770,27 +746,18 @@ mod sse2 {
         mul = _mm_mul_pd,
         div = _mm_div_pd,
         max = _mm_max_pd,
-        min = _mm_min_pd
+        min = _mm_min_pd,
+        gt = _mm_cmpgt_pd,
+        le = _mm_cmple_pd,
+        lt = _mm_cmplt_pd;
+        splat(f64) = _mm_set1_pd,
+        sqrt(V) = _mm_sqrt_pd
     );
+    /// Bit k: lane k of `a` has its sign bit set.
     #[inline]
     #[target_feature(enable = "sse2")]
-    fn splat(x: f64) -> V {
-        _mm_set1_pd(x)
-    }
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    fn sqrt(a: V) -> V {
-        _mm_sqrt_pd(a)
-    }
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    fn gt(a: V, b: V) -> V {
-        _mm_cmpgt_pd(a, b)
-    }
-    #[inline]
-    #[target_feature(enable = "sse2")]
-    fn le(a: V, b: V) -> V {
-        _mm_cmple_pd(a, b)
+    fn sign_bits(a: V) -> u32 {
+        _mm_movemask_pd(a) as u32
     }
     #[inline]
     #[target_feature(enable = "sse2")]
