@@ -9,9 +9,10 @@
 //! SSE2 forms or AVX ones (four rows per instruction) for the build of the
 //! hot loops that runs. (An AVX-512 form, one register per run, called out
 //! of line from the baseline build, measured no faster and was dropped.)
-//! The run tests and the hit arithmetic on lanes ([`hit_pair`], [`RunTests::hit_quad`]) are
-//! written once, in `hit_lanes!`, over per-width primitives, so the SSE2
-//! pair and the AVX quad cannot drift apart.
+//! The run tests and the hit arithmetic on lanes ([`hit_pair`],
+//! [`RunTests::hit_quad`]) are written once, in `run_tests!` and
+//! `hit_lanes!`, over per-width primitives, so the SSE2 and AVX forms
+//! cannot drift apart.
 
 use crate::camera::ROW_LANES;
 
