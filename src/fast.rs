@@ -1127,8 +1127,8 @@ fn render_leaf<L: RunTests>(
             if !leaf.set_slice(slice, c, slice_sun(slice, sun)) {
                 continue;
             }
-            let runs = proj.run_lanes(first + cl as u32, j);
-            leaf.render_open_run::<_, true>(px, cl, j, open, runs, stats);
+            let column = proj.column_lanes(first + cl as u32);
+            leaf.render_open_run::<_, true>(px, cl, j, open, column, stats);
             continue;
         }
         if !leaf.set_slice(slice, c, slice_sun(slice, sun)) {
@@ -1149,7 +1149,7 @@ fn render_leaf<L: RunTests>(
         let mut j = j0;
         while j <= j1 {
             let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
-            leaf.render_run::<_, false>(px, cl, j, wanted, lane_run(column, j), stats);
+            leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
             j += ROW_LANES;
         }
     }
@@ -1180,14 +1180,14 @@ fn render_leaf_group<L: RunTests>(
     let j = rows.0 as usize;
     let wanted = (1u32 << (rows.1 - rows.0 + 1)) - 1;
     for (cl, slice) in (cl0..).zip(&band.slices[cl0..cl1 + 1]) {
-        let runs = proj.run_lanes(band.first + cl as u32, j);
+        let column = proj.column_lanes(band.first + cl as u32);
         let sun_a = slice_sun(slice, sun);
         for (leaf, c) in group.iter_mut() {
             stats.spheres_tested += 1;
             if leaf.set_slice(slice, *c, sun_a) {
                 // Stored at once: the group's leaves may meet one pixel,
                 // and each tests what those before it stored.
-                leaf.render_run::<_, false>(px, cl, j, wanted, runs, stats);
+                leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
             }
         }
     }
@@ -1262,7 +1262,7 @@ impl LeafLanes {
     }
 
     /// Seed steps 5–7 for the rows `wanted` of the run from row `j` of band
-    /// column `cl` (ray directions `cos_g`, `sin_g`): the occlusion test
+    /// column `cl` (its ray directions `column`, [`Projection::column_lanes`]): the occlusion test
     /// first (the pixel's saturation depth is not in front of the sphere;
     /// the cheaper test, and the one that fails most under a saturated
     /// front), then [`Self::render_open_run`].
@@ -1273,12 +1273,12 @@ impl LeafLanes {
         cl: usize,
         j: usize,
         wanted: u32,
-        runs: (&[f64; ROW_LANES], &[f64; ROW_LANES]),
+        column: (&[f64], &[f64]),
         stats: &mut RenderStats,
     ) {
         let open = wanted & px.tests.open_rows(self.key, px.saturation_run(cl, j));
         if open != 0 {
-            self.render_open_run::<L, BATCHED>(px, cl, j, open, runs, stats);
+            self.render_open_run::<L, BATCHED>(px, cl, j, open, column, stats);
         }
     }
 
@@ -1293,22 +1293,31 @@ impl LeafLanes {
         cl: usize,
         j: usize,
         open: u32,
-        (cos_g, sin_g): (&[f64; ROW_LANES], &[f64; ROW_LANES]),
+        column: (&[f64], &[f64]),
         stats: &mut RenderStats,
     ) {
         let g = &self.geo;
+        let (cos_g, sin_g) = lane_run(column, j);
         let bits = open & px.tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g);
-        self.render_rows::<L, BATCHED>(px, cl, j, bits, (cos_g, sin_g), stats);
+        self.render_rows::<L, BATCHED>(px, cl, j, bits, column, stats);
     }
 
     /// Seed steps 5–7 for the candidate rows `bits` of the run from row
-    /// `j` of band column `cl`, whose ray directions are `cos_g`, `sin_g`:
-    /// each half of the run with two or more candidates through
-    /// [`RunTests::hit_quad`] (four rows at once; the hit's arithmetic is
-    /// one long dependent chain, so a quad costs about what a pair did),
-    /// a lone candidate through [`lanes::hit_row`]; each hit that can
-    /// still matter is stored in its pixel. Table1, level 1 (one hit a
-    /// pixel): the hit arithmetic was 39% of the time in pairs.
+    /// `j` of band column `cl`, whose ray directions are `column`
+    /// ([`Projection::column_lanes`]): four rows from the first candidate
+    /// left through [`RunTests::hit_quad`] when they hold two or more (four
+    /// rows at once; the hit's arithmetic is one long dependent chain, so a
+    /// quad costs about what a pair did), a lone candidate through
+    /// [`lanes::hit_row`]; each hit that can still matter is stored in its
+    /// pixel. A quad starts at its first candidate rather than at a fixed
+    /// half of the run, so that a few candidate rows take one quad wherever
+    /// they fall (table1 level 8: 24% fewer lone rows, 6% fewer quads).
+    /// Its rows past the run read the column's next directions, or its
+    /// padding (a candidate is a real row, so the quad's last is at most
+    /// three past the last real row, inside the `ROW_LANES` rows of
+    /// padding); their lanes are not candidates and are dropped. Table1,
+    /// level 1 (one hit a pixel): the hit arithmetic was 39% of the time in
+    /// pairs.
     #[inline(always)]
     fn render_rows<L: RunTests, const BATCHED: bool>(
         &self,
@@ -1316,38 +1325,39 @@ impl LeafLanes {
         cl: usize,
         j: usize,
         bits: u32,
-        (cos_g, sin_g): (&[f64; ROW_LANES], &[f64; ROW_LANES]),
+        (cos_col, sin_col): (&[f64], &[f64]),
         stats: &mut RenderStats,
     ) {
         if BATCHED && px.batch.len + ROW_LANES > BATCH {
-            // Room for a whole run, each lane written (below).
+            // Room for a whole run, each lane written (below): at most
+            // two quads, as the first takes four rows.
             self.store_batch(px, stats);
         }
-        for k0 in (0..ROW_LANES).step_by(4) {
-            let half = (bits >> k0) & 0xF;
-            if half == 0 {
-                continue;
-            }
-            if half & (half - 1) == 0 {
+        let mut rest = bits;
+        while rest != 0 {
+            let k0 = rest.trailing_zeros() as usize;
+            let four = (rest >> k0) & 0xF;
+            rest &= !(0xF << k0);
+            let j0 = j + k0;
+            if four == 1 {
                 // A lone row: the scalar form (the same bits).
-                let k = k0 + half.trailing_zeros() as usize;
-                if let Some(hit) = lanes::hit_row(&self.geo, cos_g[k], sin_g[k]) {
-                    self.store::<L, BATCHED>(px, cl, j + k, hit, stats);
+                if let Some(hit) = lanes::hit_row(&self.geo, cos_col[j0], sin_col[j0]) {
+                    self.store::<L, BATCHED>(px, cl, j0, hit, stats);
                 }
                 continue;
             }
             let quad = px.tests.hit_quad(
                 &self.geo,
-                cos_g[k0..k0 + 4].try_into().unwrap(),
-                sin_g[k0..k0 + 4].try_into().unwrap(),
+                cos_col[j0..j0 + 4].try_into().unwrap(),
+                sin_col[j0..j0 + 4].try_into().unwrap(),
             );
-            let mut valid = half & quad.valid;
+            let mut valid = four & quad.valid;
             if BATCHED {
                 // Every lane written, the length advanced by the valid
                 // ones: no branch on the hit's values.
                 for k in 0..4 {
                     let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
-                    px.batch.write(cl, j + k0 + k, hit);
+                    px.batch.write(cl, j0 + k, hit);
                     px.batch.len += (valid >> k & 1) as usize;
                 }
                 continue;
@@ -1356,7 +1366,7 @@ impl LeafLanes {
                 let k = valid.trailing_zeros() as usize;
                 valid &= valid - 1;
                 let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
-                self.store::<L, false>(px, cl, j + k0 + k, hit, stats);
+                self.store::<L, false>(px, cl, j0 + k, hit, stats);
             }
         }
     }
