@@ -410,6 +410,10 @@ struct BucketQueue {
     scale: f64,
     /// No bucket below this one holds a node.
     cursor: usize,
+    /// No bucket above this one holds a node: an emptied queue is known
+    /// at once, not after a scan of the buckets left (every band's last
+    /// pop scanned up to all 4096: a quarter of an empty frame's time).
+    last: usize,
 }
 
 /// A node in a [`BucketQueue`].
@@ -434,8 +438,15 @@ type ScreenRect = ((u32, u32), (u32, u32));
 impl BucketQueue {
     /// Empties the queue for keys from `near` to `far`.
     fn reset(&mut self, near: f64, far: f64) {
-        self.head.clear();
-        self.head.resize(QUEUE_BUCKETS, 0);
+        // Only buckets up to `last` can hold a node (none does once the
+        // queue is drained, but a band may have stopped early).
+        if self.head.len() == QUEUE_BUCKETS {
+            self.head[..=self.last].fill(0);
+        } else {
+            self.head.clear();
+            self.head.resize(QUEUE_BUCKETS, 0);
+        }
+        self.last = 0;
         self.nodes.clear();
         self.origin = if near.is_finite() { near } else { 0.0 };
         let span = far - self.origin;
@@ -471,6 +482,7 @@ impl BucketQueue {
             cloud_level: cloud << 4 | sphere.level,
         });
         self.head[b] = self.nodes.len() as u32;
+        self.last = self.last.max(b);
     }
 
     /// [`Self::push`] of `sphere` with its entry bound and its screen
@@ -484,8 +496,8 @@ impl BucketQueue {
 
     /// The node of least bucket, last pushed first, as (cloud, sphere,
     /// rectangle);
-    /// `None` when empty (the cursor then rests on the last bucket, where
-    /// later pushes go).
+    /// `None` when empty (the cursor then rests on the last bucket that
+    /// held a node, where later pushes behind it go).
     #[inline]
     fn pop(&mut self, radius_of: impl Fn(u32, u32) -> f64) -> Option<(u32, Sphere, ScreenRect)> {
         loop {
@@ -503,7 +515,7 @@ impl BucketQueue {
                 };
                 return Some((cloud, sphere, ((i0, i1), (j0, j1))));
             }
-            if self.cursor == QUEUE_BUCKETS - 1 {
+            if self.cursor >= self.last {
                 return None;
             }
             self.cursor += 1;
@@ -1515,6 +1527,19 @@ mod tests {
             (take(&mut q), take(&mut q), take(&mut q)),
             (Some(1), Some(0), None)
         );
+        // Drained in a low bucket, a push beyond it is still found; a
+        // band stopped with nodes left starts the next one empty.
+        q.reset(0.0, (QUEUE_BUCKETS - 1) as f64);
+        q.push(3.0, 0, node(0), ((0, 0), (0, 0)));
+        assert_eq!((take(&mut q), take(&mut q)), (Some(0), None));
+        q.push(50.0, 0, node(1), ((0, 0), (0, 0)));
+        q.push(2.0, 0, node(2), ((0, 0), (0, 0)));
+        assert_eq!((take(&mut q), take(&mut q)), (Some(2), Some(1)));
+        q.push(60.0, 0, node(3), ((0, 0), (0, 0)));
+        q.push(4000.0, 0, node(4), ((0, 0), (0, 0)));
+        q.reset(0.0, (QUEUE_BUCKETS - 1) as f64);
+        assert_eq!(take(&mut q), None);
+        assert!(q.head.iter().all(|&h| h == 0), "a bucket kept a node");
     }
 
     /// A scratch left by a band that never finished (lists full,
