@@ -914,8 +914,11 @@ fn render_band_body<L: RunTests>(
     // Pixels not hit now are cleared unless the frame buffer knows them
     // clear already; from now on it knows every such pixel clear, and the
     // hit ones (written below) not.
-    for w in 0..px.touched.len() {
-        let (cl, row0) = (w / words, (w % words) * 64);
+    // Words by column and word of the column (`w / words` and `w % words`
+    // took two divisions a word: most of an empty frame's band time).
+    let column_words = (0..columns as usize).flat_map(|cl| (0..words).map(move |k| (cl, k)));
+    for (cl, k) in column_words.clone() {
+        let (w, row0) = (cl * words + k, k * 64);
         // The rows of this word inside the image.
         let rows = if h - row0 >= 64 {
             u64::MAX
@@ -931,10 +934,10 @@ fn render_band_body<L: RunTests>(
         }
         target.known_clear[w] = clear;
     }
-    for w in 0..px.touched.len() {
-        let mut bits = px.touched[w];
+    for (cl, k) in column_words {
         // Band column and first row of this word of touched bits.
-        let (cl, row0) = (w / words, (w % words) * 64);
+        let (w, row0) = (cl * words + k, k * 64);
+        let mut bits = px.touched[w];
         while bits != 0 {
             let j = row0 + bits.trailing_zeros() as usize;
             let k = cl * stride + j;
