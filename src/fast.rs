@@ -375,6 +375,8 @@ impl<L: RunTests> BandPixels<'_, L> {
 /// two targets ever write one pixel, nothing else reads or writes the
 /// planes while any target lives, and every write is in bounds: the
 /// pointers are used as the slices they came from, split by columns.
+/// `band_targets_write_each_pixel_once` checks it from threads, and
+/// passes under Miri (`cargo +nightly miri test --lib band_targets`).
 struct BandTarget<'a> {
     rgba: *mut [f32; 4],
     depth: *mut f32,
