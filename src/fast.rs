@@ -666,8 +666,8 @@ pub fn render_into(
         items,
         || (),
         |_, (b, mut target)| {
-            let first = b as u32 * bw;
-            let columns = bw.min(w - first);
+            // The band's columns, as `BandTarget::split` cut them.
+            let (first, columns) = (target.first as u32, target.columns as u32);
             let started = std::time::Instant::now();
             let stats = SCRATCH.with(|s| {
                 render_band(
