@@ -7,11 +7,12 @@
 //! resident memory during that measurement (the kernel's high-water mark,
 //! reset before each measurement through `/proc/self/clear_refs`).
 
+use crate::composite::FrameBuffer;
 use crate::config::Config;
 use crate::cpu::Isa;
 use crate::fast::FastOptions;
 use crate::render::Renderer;
-use crate::scene::{Algorithm, RenderStats};
+use crate::scene::{Algorithm, FrameSetup, RenderStats};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::time::Instant;
@@ -60,6 +61,15 @@ pub struct BenchArgs {
     /// Level-of-detail fraction of the realtime preset's LOD row.
     #[arg(long, default_value_t = DEFAULT_LOD_FRACTION)]
     pub lod_fraction: f64,
+    /// Also time this many pairs of frames per measurement with the fast
+    /// renderer's trial switch ([`crate::fast::TRIAL`]) off and on, in
+    /// ABBA order, and print both medians and the median of the pairs'
+    /// ratios: a change under trial measured within one process, frame by
+    /// frame, where this shared host's drift cancels (repeatable to
+    /// ±0.5%, where runs of two binaries swing ±5%). With nothing reading
+    /// the switch it is an A/A check of the method.
+    #[arg(long, default_value_t = 0)]
+    pub trial_pairs: usize,
     /// Which build of the hot loops runs (both algorithms): `detect` takes
     /// x86-64-v3 when the CPU has it; `baseline` measures without it.
     #[arg(long, value_enum, default_value_t = Isa::Detect)]
@@ -194,12 +204,14 @@ struct Case {
     aim_ms: Option<f64>,
 }
 
-/// Renders `case` once for warm-up and `runs` times timed.
+/// Renders `case` once for warm-up and `runs` times timed (after
+/// `trial_pairs` pairs of trial frames, [`BenchArgs::trial_pairs`]).
 fn measure(
     case: &Case,
     runs: usize,
     isa: Isa,
-) -> Result<(Measurement, crate::composite::FrameBuffer)> {
+    trial_pairs: usize,
+) -> Result<(Measurement, FrameBuffer)> {
     let cfg = &case.config;
     cfg.validate().context("bench config")?;
     let scene = cfg.scene();
@@ -215,6 +227,10 @@ fn measure(
     // One buffer for all runs, as a real-time loop renders (issue 4: frame
     // render only).
     let (mut fb, mut stats): (_, RenderStats) = renderer.render(&frame);
+    // Only the fast renderer reads the switch.
+    if trial_pairs > 0 && matches!(case.algorithm, Algorithm::Fast) {
+        trial(&case.name, trial_pairs, &renderer, &frame, &mut fb);
+    }
     let mut times = Vec::with_capacity(runs);
     let mut shares = Vec::with_capacity(runs);
     for _ in 0..runs {
@@ -252,11 +268,41 @@ fn measure(
     Ok((m, fb))
 }
 
+/// The trial of [`BenchArgs::trial_pairs`]: `pairs` pairs of
+/// frames of `frame` into `fb`, one with [`crate::fast::TRIAL`] off (A)
+/// and one with it on (B), the first of each pair alternating; prints
+/// both medians and the median of the pairs' B/A to stderr, and leaves
+/// the switch off.
+fn trial(name: &str, pairs: usize, renderer: &Renderer, frame: &FrameSetup, fb: &mut FrameBuffer) {
+    use std::sync::atomic::Ordering::Relaxed;
+    let (mut a, mut b, mut ratios) = (vec![], vec![], vec![]);
+    for i in 0..pairs {
+        let mut pair = [0.0; 2];
+        for k in 0..2 {
+            let on = (i + k) % 2;
+            crate::fast::TRIAL.store(on == 1, Relaxed);
+            let t0 = Instant::now();
+            renderer.render_into(frame, fb);
+            pair[on] = t0.elapsed().as_secs_f64() * 1e3;
+        }
+        a.push(pair[0]);
+        b.push(pair[1]);
+        ratios.push(pair[1] / pair[0]);
+    }
+    crate::fast::TRIAL.store(false, Relaxed);
+    eprintln!(
+        "trial {} ({} thread(s), {} pairs): off {:.3} ms, on {:.3} ms, median(on/off) {:.4}",
+        name,
+        renderer.threads(),
+        pairs,
+        median(a),
+        median(b),
+        median(ratios)
+    );
+}
+
 /// Mean and 99th percentile of |ΔA| between two frames of one size.
-pub fn alpha_error(
-    a: &crate::composite::FrameBuffer,
-    b: &crate::composite::FrameBuffer,
-) -> (f64, f64) {
+pub fn alpha_error(a: &FrameBuffer, b: &FrameBuffer) -> (f64, f64) {
     let mut d: Vec<f64> = a
         .rgba()
         .iter()
@@ -302,7 +348,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                             "measuring level {level}, {threads} thread(s), {}",
                             algorithm.name()
                         );
-                        results.push(measure(&case, args.runs, args.isa)?.0);
+                        results.push(measure(&case, args.runs, args.isa, args.trial_pairs)?.0);
                     }
                 }
             }
@@ -390,7 +436,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
     let mut exact10 = None;
     for row in rows {
         eprintln!("measuring {}, {} thread(s)", row.name, row.threads);
-        let (mut m, fb) = measure(&row, args.runs, args.isa)?;
+        let (mut m, fb) = measure(&row, args.runs, args.isa, args.trial_pairs)?;
         if row.config.cloud.levels == 10 && row.config.render.lod_pixel_fraction.is_none() {
             exact10 = Some(fb);
         } else if let (Some(_), Some(exact)) = (row.config.render.lod_pixel_fraction, &exact10) {
@@ -411,12 +457,14 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
         &case("level 8 exact, 2x distance", far.clone(), fast, 2, None),
         args.runs,
         args.isa,
+        args.trial_pairs,
     )?;
     far.render.lod_pixel_fraction = Some(args.lod_fraction);
     let (mut lod_far, fb) = measure(
         &case("level 8 LOD, 2x distance", far, fast, 2, None),
         args.runs,
         args.isa,
+        args.trial_pairs,
     )?;
     let (mean, p99) = alpha_error(&fb, &exact_far.1);
     lod_far.mean_abs_delta_alpha = Some(mean);
@@ -436,7 +484,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
         )
     };
     eprintln!("measuring level 8 without occlusion culling, 2 thread(s)");
-    out.push(measure(&full, args.runs, args.isa)?.0);
+    out.push(measure(&full, args.runs, args.isa, args.trial_pairs)?.0);
     // Fast ÷ classic at level 8, same threads.
     for threads in [1, 2] {
         let classic = case(
@@ -447,7 +495,7 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
             None,
         );
         eprintln!("measuring level 8 classic, {threads} thread(s)");
-        out.push(measure(&classic, args.runs.min(3), args.isa)?.0);
+        out.push(measure(&classic, args.runs.min(3), args.isa, 0)?.0);
     }
     Ok(out)
 }

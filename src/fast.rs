@@ -60,7 +60,15 @@ use crate::model::Sphere;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
 use std::cmp::Reverse;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// The switch of a change under trial: code being measured reads it
+/// (once per band, or per leaf) and takes the new way when it is on;
+/// `cloudslice bench --trial-pairs N` flips it frame by frame and prints
+/// the ratio ([`crate::bench::BenchArgs::trial_pairs`]). Off outside a
+/// trial; nothing in a landed change reads it (a trial ends by keeping
+/// one way), so that it never changes an image.
+pub static TRIAL: AtomicBool = AtomicBool::new(false);
 
 /// Tuning of the fast renderer. Neither field changes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

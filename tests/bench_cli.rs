@@ -155,3 +155,28 @@ fn bench_isa_choice_is_reported() {
         assert_eq!(rows[0][key], rows[1][key], "{key}");
     }
 }
+
+/// `--trial-pairs` times frames with the trial switch off and on and
+/// prints one line per fast row (none for classic ones), leaving the
+/// table as it is.
+#[test]
+fn bench_trial_pairs_print_a_ratio_per_fast_row() {
+    let out = Command::new(env!("CARGO_BIN_EXE_cloudslice"))
+        .args(["bench", "configs/table1.yaml"])
+        .args(["--set", "image.width=64", "--set", "image.height=48"])
+        .args(["--levels", "2,3", "--threads", "1", "--runs", "1"])
+        .args(["--trial-pairs", "3"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("trial ")).collect();
+    assert_eq!(lines.len(), 2, "one per fast row: {stderr}");
+    for (line, level) in lines.iter().zip(["level 2", "level 3"]) {
+        assert!(
+            line.contains(level) && line.contains("3 pairs") && line.contains("median(on/off) "),
+            "{line}"
+        );
+    }
+    assert!(String::from_utf8_lossy(&out.stdout).contains("paper ms"));
+}
