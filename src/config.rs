@@ -177,8 +177,10 @@ pub struct RenderConfig {
     pub threads: usize,
     /// Level of detail: fraction of a pixel's angular size; null = off.
     pub lod_pixel_fraction: Option<f64>,
-    /// Columns per band of the fast algorithm (speed only, image unchanged).
-    pub band_width: u32,
+    /// Columns per band of the fast algorithm (speed only, image
+    /// unchanged); null = by the image's height
+    /// ([`crate::fast::band_width_for`]).
+    pub band_width: Option<u32>,
 }
 
 impl Default for RenderConfig {
@@ -188,7 +190,7 @@ impl Default for RenderConfig {
             min_transmittance: 0.2,
             threads: 0,
             lod_pixel_fraction: None,
-            band_width: 32,
+            band_width: None,
         }
     }
 }
@@ -1140,7 +1142,9 @@ impl Config {
                 |x| x > 0.0,
             );
         }
-        c.int("render.band_width", r.band_width, 1, 4096);
+        if let Some(bw) = r.band_width {
+            c.int("render.band_width", bw, 1, 4096);
+        }
 
         let p = &self.path;
         c.float("path.fps", p.fps, "allowed (0, 1000]", |x| {

@@ -73,20 +73,39 @@ pub static TRIAL: AtomicBool = AtomicBool::new(false);
 /// Tuning of the fast renderer. Neither field changes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FastOptions {
-    /// Columns per band (the parallel unit and the unit of tree descent).
-    /// 32 by measurement (table1, level 8, instructions per frame: 16 → 32
-    /// −2.5%, 48 −3.6%, 64 −5%); wider bands share more of the descent but
-    /// leave fewer units to balance across threads (25 at 800 px): 64 was
-    /// 5% slower on two threads in interleaved wall-time runs (13 bands).
-    pub band_width: u32,
+    /// Columns per band (the parallel unit and the unit of tree descent);
+    /// `None`: [`band_width_for`] the image's height.
+    pub band_width: Option<u32>,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
+}
+
+/// Pixels a band of [`band_width_for`] holds at most.
+pub const BAND_PIXELS: u32 = 18_000;
+
+/// The default band width for an image `height` rows tall: the widest
+/// multiple of 8 columns whose band holds at most [`BAND_PIXELS`] pixels
+/// (8 at the least, 64 at the most): 24 columns at 600 rows, 16 at 1080.
+///
+/// A band's per-pixel state (list header, saturation depth, product: 40
+/// bytes a pixel, and the lists' hits) is what its thread works in; kept
+/// near the L2 cache's size, it stays there. Table1, measured within one
+/// process frame by frame (`bench --trial-pairs`, BENCHMARKS.md "Session
+/// 11"; ratios to 32 columns, the fixed width until then): 1920×1080 at 16
+/// columns 0.91 (one thread) and 0.93 (two), at 12 and 14 no better than
+/// 16; 800×600 at 24 columns level 6 0.97, level 8 0.99, level 10 0.997,
+/// LOD 1.005, level 8 on one thread 1.01; at 20 much the same, at 28 level
+/// 6 and 8 1% behind 24; 48 and 64 were 2–16% slower everywhere. (Before,
+/// instruction counts had chosen 32: they fall as bands widen, the descent
+/// being shared by more columns, but the time does not.)
+pub fn band_width_for(height: u32) -> u32 {
+    (BAND_PIXELS / height.max(1) / 8 * 8).clamp(8, 64)
 }
 
 impl Default for FastOptions {
     fn default() -> Self {
         FastOptions {
-            band_width: 32,
+            band_width: None,
             occlusion: true,
         }
     }
@@ -647,7 +666,10 @@ pub fn render_into(
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
-    let bw = opts.band_width.clamp(1, w);
+    let bw = opts
+        .band_width
+        .unwrap_or_else(|| band_width_for(h))
+        .clamp(1, w);
     let bands = w.div_ceil(bw) as usize;
     let words = fb.clear_words();
     let (rgba, depth, known_clear) = fb.pixels_and_known_clear();
@@ -1556,6 +1578,25 @@ fn covers_open_pixel<L: RunTests>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The default band width: multiples of 8 columns under the pixel
+    /// budget, 24 at 600 rows and 16 at 1080, 8 for the tallest images
+    /// and 64 for the flattest.
+    #[test]
+    fn band_width_follows_the_image_height() {
+        assert_eq!(band_width_for(600), 24);
+        assert_eq!(band_width_for(1080), 16);
+        assert_eq!(band_width_for(480), 32);
+        assert_eq!(band_width_for(16384), 8);
+        assert_eq!(band_width_for(1), 64);
+        assert_eq!(band_width_for(0), 64);
+        for h in 1..5000 {
+            let bw = band_width_for(h);
+            assert!(bw % 8 == 0 && (8..=64).contains(&bw), "{h}: {bw}");
+            assert!(bw == 8 || bw * h <= BAND_PIXELS, "{h}: {bw}");
+            assert!(bw == 64 || (bw + 8) * h > BAND_PIXELS, "{h}: {bw}");
+        }
+    }
 
     /// Every slot pushed comes out once, by bucket (keys of one bucket in
     /// push order reversed), keys out of range at the ends, a key behind

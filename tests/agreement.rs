@@ -262,7 +262,7 @@ fn occlusion_is_exact() {
             let r = Renderer::new(Algorithm::Fast, 2)
                 .unwrap()
                 .with_fast_options(FastOptions {
-                    band_width,
+                    band_width: Some(band_width),
                     occlusion,
                 });
             let (fb, stats) = r.render(&frame);
@@ -314,7 +314,7 @@ fn reused_buffer_follows_the_frames() {
     let narrow = Renderer::new(Algorithm::Fast, 2)
         .unwrap()
         .with_fast_options(FastOptions {
-            band_width: 8,
+            band_width: Some(8),
             occlusion: true,
         });
     let classic = Renderer::new(Algorithm::Classic, 2).unwrap();
@@ -373,7 +373,7 @@ fn band_schedule_never_changes_the_image() {
     let r = Renderer::new(Algorithm::Fast, 3)
         .unwrap()
         .with_fast_options(FastOptions {
-            band_width: 8,
+            band_width: Some(8),
             occlusion: true,
         });
     let (first, _) = r.render(&frame);
