@@ -1592,7 +1592,7 @@ mod tests {
         assert_eq!(band_width_for(0), 64);
         for h in 1..5000 {
             let bw = band_width_for(h);
-            assert!(bw % 8 == 0 && (8..=64).contains(&bw), "{h}: {bw}");
+            assert!(bw.is_multiple_of(8) && (8..=64).contains(&bw), "{h}: {bw}");
             assert!(bw == 8 || bw * h <= BAND_PIXELS, "{h}: {bw}");
             assert!(bw == 64 || (bw + 8) * h > BAND_PIXELS, "{h}: {bw}");
         }
