@@ -1223,6 +1223,15 @@ fn render_leaf<L: RunTests>(
     // exact rows of its circle in each slice (seed step 4).
     let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
     let one_run = rect_rows.1 - rect_rows.0 < ROW_LANES as u32;
+    // A taller sphere's columns are culled by their own slice's entry
+    // bound (`column_entry_bound`), with the radius widened as for a
+    // ray's cull (`ray_cull_radius`); none without occlusion.
+    let widened_r2 = if px.occlusion && !one_run {
+        let r = leaf.geo.r * (1.0 + 1e-6) + 1e-11 * c.length();
+        r * r
+    } else {
+        f64::NAN
+    };
     for (cl, slice) in (cl0..).zip(&slices[cl0..cl1 + 1]) {
         stats.spheres_tested += 1;
         if one_run {
@@ -1259,14 +1268,45 @@ fn render_leaf<L: RunTests>(
         };
         let column = proj.column_lanes(i);
         let (j0, j1) = (j0 as usize, j1 as usize);
+        // The runs tested by this column's entry bound when it is the
+        // later one (NaN, without occlusion, leaves the sphere's). Set in
+        // place and put back: a copy of the leaf per column was 4–7%
+        // slower (level 6, 1920×1080).
+        let key = leaf.key;
+        leaf.key = key.max(column_entry_bound(&leaf.geo, widened_r2));
         let mut j = j0;
         while j <= j1 {
             let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
             leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
             j += ROW_LANES;
         }
+        leaf.key = key;
     }
     leaf.store_batch(px, stats);
+}
+
+/// A lower bound of the entry of every ray of one column's slice into the
+/// sphere `geo` (its slice fields set), `widened_r2` the square of its
+/// radius widened as [`ray_cull_radius`] widens a bound.
+///
+/// The slice is a plane through the eye; the sphere meets it in the disc
+/// of centre `(a, b)` and radius `ρ = √(r² − d²)`, and a ray of the
+/// plane enters the sphere where it enters the disc, no nearer than the
+/// disc's nearest point, at `√(a² + b²) − ρ`. From a sphere's middle
+/// columns that is its own bound `|c| − r`; towards its edges it falls
+/// back to `√(|c|² − r²)`, the grazing rays' entry, so that runs there
+/// which the sphere's bound left open close (table1: level 6 300 k → 283
+/// k hits computed a frame, 1920×1080 2.68 M → 2.56 M; measured frame by
+/// frame, level 6 0.985–0.99, 1920×1080 0.987). With `r` widened to `r'`,
+/// `ρ' − ρ ≥ r' − r` (as in `ray_cull_radius`), which exceeds the
+/// rounding of a computed entry (a few ulp of `|c|`, and near grazing
+/// `√ε · r` from `√(r² − h²)`, `h²` being `d² + e²` summed without
+/// cancellation) and of this bound by orders of magnitude: every stored
+/// hit passes (`column_bound_passes_every_hit_of_its_slice`), and the
+/// image is unchanged.
+#[inline(always)]
+fn column_entry_bound(geo: &SliceSphere, widened_r2: f64) -> f64 {
+    (geo.a * geo.a + geo.b * geo.b).sqrt() - (widened_r2 - geo.d2).sqrt()
 }
 
 /// Leaf children of one node whose band rectangle (`cl0..=cl1`, `rows`)
@@ -1854,6 +1894,100 @@ mod tests {
             }
         }
         assert!(hits > 50_000 && closed == hits, "{hits} rim hits");
+    }
+
+    /// `column_entry_bound` is at most the entry of every hit its column's
+    /// rays compute: spheres near and far, large and tiny (and around the
+    /// eye), columns anywhere across them (down to 10⁻¹² of the radius
+    /// from the edge), rays anywhere across the slice's disc (down to
+    /// 10⁻¹² of its angular radius from grazing, and just outside). And
+    /// it is worth having: towards a sphere's edge it is well past the
+    /// sphere's own bound.
+    #[test]
+    fn column_bound_passes_every_hit_of_its_slice() {
+        use glam::DVec3;
+        let mut bits = crate::test_rng::xorshift(0x2545_F491_4F6C_DD1D);
+        let mut unit = move || (bits() >> 11) as f64 / (1u64 << 53) as f64;
+        let (mut hits, mut later) = (0, 0);
+        for t in 0..200_000 {
+            let dist = 10f64.powf(1.0 + 4.0 * unit());
+            // Every eighth sphere holds the eye.
+            let r = if t % 8 == 7 {
+                dist * (1.0 + unit())
+            } else {
+                dist * 10f64.powf(-5.0 + 4.7 * unit())
+            };
+            let c = DVec3::new(unit() - 0.5, unit() - 0.5, 1.0).normalize() * dist;
+            // Near the sphere's edge one time in two.
+            let edge = |u: f64, v: f64| {
+                let f = if t % 2 == 0 {
+                    1.0 - 10f64.powf(-12.0 * u)
+                } else {
+                    u
+                };
+                if v < 0.5 {
+                    f
+                } else {
+                    -f
+                }
+            };
+            // The slice at signed distance d = f r from the centre (the
+            // eye's planes through the up axis: d = |c_h| sin(φ − β)).
+            let ch = c.x.hypot(c.z);
+            let d = (edge(unit(), unit()) * r).clamp(-ch, ch);
+            let beta = c.x.atan2(c.z) - (d / ch).asin();
+            let (sb, cb) = beta.sin_cos();
+            let slice = ColumnSlice {
+                cos_beta: cb,
+                sin_beta: sb,
+            };
+            let d = slice.signed_distance(c);
+            if d.abs() >= r {
+                continue;
+            }
+            let geo = lanes::SliceSphere {
+                a: slice.forward_coordinate(c),
+                b: c.y,
+                d2: d * d,
+                q: c.length_squared() - r * r,
+                r,
+                r2: r * r,
+                inv_r: 1.0 / r,
+                sigma: 0.01,
+                sun_a: 0.0,
+                sun_y: 1.0,
+                c_sun: 0.0,
+            };
+            let widened = r * (1.0 + 1e-6) + 1e-11 * c.length();
+            let bound = column_entry_bound(&geo, widened * widened);
+            if bound > (dist - r) * (1.0 + 1e-3) {
+                later += 1;
+            }
+            // Rays across the disc, as seen from the eye (all of them
+            // when the eye is inside it), near grazing one time in two.
+            let (big_d, rho) = (geo.a.hypot(geo.b), (geo.r2 - geo.d2).sqrt());
+            let half = if big_d > rho {
+                (rho / big_d).asin()
+            } else {
+                std::f64::consts::PI
+            };
+            for _ in 0..4 {
+                let g = edge(unit(), unit()) * (1.0 + 1e-9 * (unit() - 0.5));
+                let gamma = geo.b.atan2(geo.a) + half * g;
+                let (sg, cg) = gamma.sin_cos();
+                if let Some((entry, _, _)) = lanes::hit_row(&geo, cg, sg) {
+                    hits += 1;
+                    assert!(
+                        entry >= bound,
+                        "case {t}: entry {entry} in front of the column bound {bound}"
+                    );
+                }
+            }
+        }
+        assert!(
+            hits > 200_000 && later > 20_000,
+            "{hits} hits, {later} bounds later"
+        );
     }
 
     /// The table1 scene at level 8, 800×600 (leaves one run tall, their
