@@ -378,10 +378,10 @@ impl PixelAccumulator {
 
 /// Sorts hits into compositing order, by (entry, order) (seed step 7):
 /// lists of 3 to [`RANK_SORT_MAX`] hits by rank ([`sort_by_rank`]), the
-/// others up to 32 hits by insertion (at level 10 lists reach 20–30 hits
-/// when they saturate; the library sort there cost 2% of the frame), else
-/// the library sort. The order is total, so every sort gives the same
-/// sequence.
+/// others (ties, and lists of 2) up to 32 hits by insertion, else the
+/// library sort (at level 10 lists reach 20–30 hits when they saturate;
+/// the library sort there cost 2% of the frame). The order is total, so
+/// every sort gives the same sequence.
 #[inline(always)]
 pub fn sort_hits(list: &mut [Hit]) {
     let n = list.len();
@@ -394,13 +394,18 @@ pub fn sort_hits(list: &mut [Hit]) {
     }
 }
 
-/// The longest list [`sort_by_rank`] sorts.
-pub const RANK_SORT_MAX: usize = 16;
+/// The longest list [`sort_by_rank`] sorts: 32, level 10's saturated
+/// lists (20 hits on average) included. Up to 16 until session 11, where
+/// the insertion sort was thought better for the longer lists; measured
+/// frame by frame (`bench --trial-pairs`), squares of 24 and 32 for them
+/// made table1 level 10 0.986–0.990 (two threads) and 0.986 (one), level
+/// 10 LOD even.
+pub const RANK_SORT_MAX: usize = 32;
 
 /// Sorts a list of at most [`RANK_SORT_MAX`] hits whose entries are all
 /// distinct, without a branch on the entries: each hit's place is the
 /// number of entries smaller than its own, counted over a fixed square of
-/// compares (8 × 8 for up to 8 hits, else 16 × 16; the padding's entries
+/// compares (8 × 8 for up to 8 hits, then 16, 24 and 32; the padding's entries
 /// are +∞, never smaller than a real one), and every hit is then moved
 /// once to its place. The insertion sort branches on every compare, and
 /// on the nearly sorted lists the early exit sees (table1 level 6: 5 hits,
@@ -413,7 +418,9 @@ pub const RANK_SORT_MAX: usize = 16;
 pub fn sort_by_rank(list: &mut [Hit]) -> bool {
     match list.len() {
         0..=8 => rank_sort::<8>(list),
-        9..=RANK_SORT_MAX => rank_sort::<RANK_SORT_MAX>(list),
+        9..=16 => rank_sort::<16>(list),
+        17..=24 => rank_sort::<24>(list),
+        25..=RANK_SORT_MAX => rank_sort::<RANK_SORT_MAX>(list),
         _ => false,
     }
 }
