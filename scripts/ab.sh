@@ -16,22 +16,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 A=$1; B=$2; N=${3:-5}; shift 2; [ $# -gt 0 ] && shift
-scenes=("$@"); [ ${#scenes[@]} -eq 0 ] && scenes=(l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t)
+. scripts/scenes.sh
+scenes=("$@"); [ ${#scenes[@]} -eq 0 ] && scenes=("${default_scenes[@]}")
 # A round's median and the host speed probe read just before it.
 run() { "$1" bench configs/table1.yaml --algorithms fast --runs 5 "${@:2}" 2>/dev/null | awk '$1 ~ /^[0-9]+$/ {print $6 "@" $NF}'; }
 med() { printf '%s\n' "$@" | sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 for name in "${scenes[@]}"; do
-  case $name in
-    l6_2t) args=(--levels 6 --threads 2);;
-    l8_2t) args=(--levels 8 --threads 2);;
-    l8_1t) args=(--levels 8 --threads 1);;
-    l6_1t) args=(--levels 6 --threads 1);;
-    hd_1t) args=(--levels 8 --threads 1 --set image.width=1920 --set image.height=1080);;
-    l10_2t) args=(--levels 10 --threads 2);;
-    lod_2t) args=(--levels 10 --threads 2 --set render.lod_pixel_fraction=8);;
-    hd_2t) args=(--levels 8 --threads 2 --set image.width=1920 --set image.height=1080);;
-    *) echo "unknown scene $name" >&2; exit 2;;
-  esac
+  scene_args "$name" || exit 2
   ta=(); tb=()
   for _ in $(seq "$N"); do ta+=("$(run "$A" "${args[@]}")"); tb+=("$(run "$B" "${args[@]}")"); done
   ma=$(med "${ta[@]%@*}"); mb=$(med "${tb[@]%@*}")

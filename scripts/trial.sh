@@ -13,19 +13,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=$1; PAIRS=${2:-100}; shift; [ $# -gt 0 ] && shift
-scenes=("$@"); [ ${#scenes[@]} -eq 0 ] && scenes=(l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t)
+. scripts/scenes.sh
+scenes=("$@"); [ ${#scenes[@]} -eq 0 ] && scenes=("${default_scenes[@]}")
 for name in "${scenes[@]}"; do
-  case $name in
-    l6_2t) args=(--levels 6 --threads 2);;
-    l8_2t) args=(--levels 8 --threads 2);;
-    l8_1t) args=(--levels 8 --threads 1);;
-    l6_1t) args=(--levels 6 --threads 1);;
-    hd_1t) args=(--levels 8 --threads 1 --set image.width=1920 --set image.height=1080);;
-    l10_2t) args=(--levels 10 --threads 2);;
-    lod_2t) args=(--levels 10 --threads 2 --set render.lod_pixel_fraction=8);;
-    hd_2t) args=(--levels 8 --threads 2 --set image.width=1920 --set image.height=1080);;
-    *) echo "unknown scene $name" >&2; exit 2;;
-  esac
+  scene_args "$name" || exit 2
   printf '%-7s ' "$name"
   "$BIN" bench configs/table1.yaml --algorithms fast --runs 1 --trial-pairs "$PAIRS" "${args[@]}" 2>&1 >/dev/null | grep '^trial' | sed 's/^trial //'
 done

@@ -1808,6 +1808,30 @@ mod tests {
         assert_eq!(left.product[4], 0.25, "a clean scratch is not reset");
     }
 
+    /// Uniform numbers in [0, 1) from the test generator seeded `seed`.
+    fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
+        let mut bits = crate::test_rng::xorshift(seed);
+        move || (bits() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// The hit arithmetic's inputs for the sphere of centre `c` and radius
+    /// `r` in a slice where its coordinates are `(a, b, d²)` (no sun).
+    fn slice_sphere((a, b, d2): (f64, f64, f64), c: glam::DVec3, r: f64) -> lanes::SliceSphere {
+        lanes::SliceSphere {
+            a,
+            b,
+            d2,
+            q: c.length_squared() - r * r,
+            r,
+            r2: r * r,
+            inv_r: 1.0 / r,
+            sigma: 0.01,
+            sun_a: 0.0,
+            sun_y: 1.0,
+            c_sun: 0.0,
+        }
+    }
+
     /// The per-ray cull's rounding argument ([`ray_cull_radius`]), tested
     /// where it is tightest: leaves inside a bound, touching it from
     /// inside, met by rays through their rims, the saturation depth at the
@@ -1817,8 +1841,7 @@ mod tests {
     #[test]
     fn ray_cull_passes_every_hit_of_a_leaf_inside() {
         use glam::DVec3;
-        let mut bits = crate::test_rng::xorshift(0x9E37_79B9_7F4A_7C15);
-        let mut unit = move || (bits() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut unit = unit_numbers(0x9E37_79B9_7F4A_7C15);
         let (mut hits, mut closed) = (0, 0);
         for t in 0..200_000 {
             // A bound far or near, large or tiny.
@@ -1861,19 +1884,7 @@ mod tests {
             let (cg, sg) = (w.x * sb + w.z * cb, w.y);
             let slice = |p: DVec3| (p.z * cb + p.x * sb, p.y, (p.x * cb - p.z * sb).powi(2));
             let (a, b, d2) = slice(leaf);
-            let leaf_slice = lanes::SliceSphere {
-                a,
-                b,
-                d2,
-                q: leaf.length_squared() - r * r,
-                r,
-                r2: r * r,
-                inv_r: 1.0 / r,
-                sigma: 0.01,
-                sun_a: 0.0,
-                sun_y: 1.0,
-                c_sun: 0.0,
-            };
+            let leaf_slice = slice_sphere((a, b, d2), leaf, r);
             let (a, b, d2) = slice(c);
             let rc = ray_cull_radius(&parent);
             let ball = (a, b, d2, rc * rc);
@@ -1906,8 +1917,7 @@ mod tests {
     #[test]
     fn column_bound_passes_every_hit_of_its_slice() {
         use glam::DVec3;
-        let mut bits = crate::test_rng::xorshift(0x2545_F491_4F6C_DD1D);
-        let mut unit = move || (bits() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut unit = unit_numbers(0x2545_F491_4F6C_DD1D);
         let (mut hits, mut later) = (0, 0);
         for t in 0..200_000 {
             let dist = 10f64.powf(1.0 + 4.0 * unit());
@@ -1945,19 +1955,7 @@ mod tests {
             if d.abs() >= r {
                 continue;
             }
-            let geo = lanes::SliceSphere {
-                a: slice.forward_coordinate(c),
-                b: c.y,
-                d2: d * d,
-                q: c.length_squared() - r * r,
-                r,
-                r2: r * r,
-                inv_r: 1.0 / r,
-                sigma: 0.01,
-                sun_a: 0.0,
-                sun_y: 1.0,
-                c_sun: 0.0,
-            };
+            let geo = slice_sphere((slice.forward_coordinate(c), c.y, d * d), c, r);
             let widened = r * (1.0 + 1e-6) + 1e-11 * c.length();
             let bound = column_entry_bound(&geo, widened * widened);
             if bound > (dist - r) * (1.0 + 1e-3) {
