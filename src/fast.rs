@@ -476,12 +476,18 @@ impl<'a> BandTarget<'a> {
     }
 }
 
-/// Buckets of a [`BucketQueue`] over the roots' key range.
-const QUEUE_BUCKETS: usize = 4096;
+/// Buckets of a [`BucketQueue`] over the roots' key range. Measured
+/// frame by frame against 4096 (table1, two threads): 2048 level 6
+/// 0.996, level 8 0.988, level 10 0.988 / 1.000, LOD 0.995, 1920×1080
+/// 0.990; 1024 level 10 0.981 / 0.985 but LOD 1.008; 512 and 256 level
+/// 10 1.008 and 1.08, 16384 1.01–1.02 everywhere. Coarser buckets walk
+/// fewer empty ones and take more nodes last in first out, nearer the
+/// node just expanded; too coarse, the front-to-back order goes.
+const QUEUE_BUCKETS: usize = 2048;
 
 /// The best-first queue of a band's descent: nodes (sphere, cloud and
-/// screen rectangle) by entry bound, in buckets of 1/4096 of the roots' key range (table1:
-/// 0.5 m, against level 9 nodes of ~8 m radius), last in first out within
+/// screen rectangle) by entry bound, in [`QUEUE_BUCKETS`] buckets over the roots' key range (table1:
+/// 1 m each, against level 9 nodes of ~8 m radius), last in first out within
 /// a bucket. Keys never fall below the last one taken (a child's bound
 /// sphere lies in its parent's, so its entry bound is not nearer), so a
 /// cursor walks the buckets once per band: a push and a pop are a few
