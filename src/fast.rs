@@ -1183,7 +1183,16 @@ impl Band<'_> {
 /// room. Tested by `ray_cull_passes_every_hit_of_a_leaf_inside`.
 #[inline(always)]
 fn ray_cull_radius(s: &Sphere) -> f64 {
-    s.bound() * (1.0 + 1e-6) + 1e-11 * s.center.length()
+    widened_radius(s.bound(), s.center.length())
+}
+
+/// A radius `r` of a sphere at `distance` from the eye widened for the
+/// rounding of the entries tested against it, `r (1 + 10⁻⁶) + 10⁻¹¹ ·
+/// distance`: the widening of [`ray_cull_radius`] and
+/// [`column_entry_bound`], whose arguments it serves.
+#[inline(always)]
+fn widened_radius(r: f64, distance: f64) -> f64 {
+    r * (1.0 + 1e-6) + 1e-11 * distance
 }
 
 /// Sorts a node's leaf children nearest first (entry bound, then index):
@@ -1231,9 +1240,9 @@ fn render_leaf<L: RunTests>(
     let one_run = rect_rows.1 - rect_rows.0 < ROW_LANES as u32;
     // A taller sphere's columns are culled by their own slice's entry
     // bound (`column_entry_bound`), with the radius widened as for a
-    // ray's cull (`ray_cull_radius`); none without occlusion.
+    // ray's cull (`widened_radius`); none without occlusion.
     let widened_r2 = if px.occlusion && !one_run {
-        let r = leaf.geo.r * (1.0 + 1e-6) + 1e-11 * c.length();
+        let r = widened_radius(leaf.geo.r, c.length());
         r * r
     } else {
         f64::NAN
@@ -1293,7 +1302,7 @@ fn render_leaf<L: RunTests>(
 
 /// A lower bound of the entry of every ray of one column's slice into the
 /// sphere `geo` (its slice fields set), `widened_r2` the square of its
-/// radius widened as [`ray_cull_radius`] widens a bound.
+/// [`widened_radius`].
 ///
 /// The slice is a plane through the eye; the sphere meets it in the disc
 /// of centre `(a, b)` and radius `ρ = √(r² − d²)`, and a ray of the
@@ -1962,7 +1971,7 @@ mod tests {
                 continue;
             }
             let geo = slice_sphere((slice.forward_coordinate(c), c.y, d * d), c, r);
-            let widened = r * (1.0 + 1e-6) + 1e-11 * c.length();
+            let widened = widened_radius(r, c.length());
             let bound = column_entry_bound(&geo, widened * widened);
             if bound > (dist - r) * (1.0 + 1e-3) {
                 later += 1;
