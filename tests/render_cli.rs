@@ -803,34 +803,53 @@ fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
     );
     assert!(out.join("timing.json").exists());
 
-    // Two signals: the second exits at once with 130. Frames big enough
-    // (tens of ms each) that the orderly stop after the first signal,
-    // which finishes the frame in flight, cannot end within the 5 ms
-    // before the second (with 200x150 frames it sometimes did: exit 1).
+    // Two signals: the second exits at once with 130. The orderly stop
+    // after the first must still be under way when the second arrives, and
+    // a frame in flight is no guarantee: CI once finished a 640×480 frame
+    // within the 5 ms between the signals (exit 1). So the video goes to a
+    // fake ffmpeg that drains its input and then takes 30 s to "write its
+    // trailer": the orderly stop waits for it, deterministically.
     let d = tempfile::tempdir().unwrap();
-    let cfg = slow_config(d.path(), "");
-    let text = std::fs::read_to_string(&cfg)
-        .unwrap()
-        .replace("width: 200, height: 150", "width: 640, height: 480")
-        .replace("levels: 7", "levels: 8");
-    std::fs::write(&cfg, text).unwrap();
+    let fake = common::script(
+        d.path(),
+        "slow-ffmpeg",
+        "#!/bin/sh\ncat >/dev/null\nexec sleep 30\n",
+    );
+    let cfg = slow_config(d.path(), "  video: flight.mp4\n");
     let out = d.path().join("out");
     let mut child = Command::new(BIN)
         .arg("render")
         .arg(&cfg)
-        .arg("--quiet")
+        .args(["--quiet", "--ffmpeg", fake.to_str().unwrap()])
         .spawn()
         .unwrap();
     wait_for_frames(&out, 2, &mut child);
+    let ffmpeg = children(child.id());
+    assert_eq!(ffmpeg.len(), 1, "one ffmpeg child: {ffmpeg:?}");
     let pid = child.id().to_string();
+    let started = Instant::now();
     Command::new("kill").args(["-INT", &pid]).status().unwrap();
-    std::thread::sleep(Duration::from_millis(5));
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the orderly stop waits for ffmpeg"
+    );
     Command::new("kill").args(["-INT", &pid]).status().unwrap();
     let s = child.wait().unwrap();
+    let waited = started.elapsed();
+    // The fake outlives us in its own process group: end it.
+    let _ = Command::new("kill")
+        .args(["-9", &ffmpeg[0].to_string()])
+        .status();
     assert_eq!(s.code(), Some(130), "the second signal exits at once");
+    assert!(
+        waited < Duration::from_secs(20),
+        "exited at once, not after ffmpeg: {waited:?}"
+    );
     for n in exr_files(&out) {
         assert!(is_complete_exr(&out.join(&n)), "{n}");
     }
+    assert!(!out.join("flight.mp4").exists(), "no video was finished");
 }
 
 #[test]
