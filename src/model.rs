@@ -245,6 +245,16 @@ impl CloudGenerator {
     /// turns about the vertical at `evolution · f · s^−(k−1)` rad/s, f in
     /// [−1, 1]: finer levels turn faster, in proportion to their smaller
     /// offsets, so every level moves at about the same speed in metres.
+    ///
+    /// Computed child-parallel, in eight lanes of which five are children
+    /// (written so, the loops vectorise: four lanes an AVX register; five,
+    /// or four beside a scalar up child, did not): the same IEEE operations
+    /// as the formula written child by child (kept in the tests as
+    /// `plain_child_offsets`, which the offsets match bit for bit), the two
+    /// branches as selects of an exact factor (`x / 1` and `x · 1` are `x`).
+    /// Table1 level 10 exact generates the children of level-9 parents as it
+    /// meets them (the kept offsets stop at level 8): 80 → 53 ns a call,
+    /// frames 0.95 (`bench --trial-pairs`, two threads).
     #[inline(always)]
     pub fn child_offsets(&self, parent: u64, parent_level: u32, r: f64, t: f64) -> [DVec3; 5] {
         let set_hash = hash(self.spec.seed, parent, 0x5E7);
@@ -255,53 +265,81 @@ impl CloudGenerator {
         } else {
             0.0
         };
+        let (hc, hs) = (self.horizon_cos, self.horizon_sin);
+        let tj = self.tan_jitter;
+        let down = self.down_scale;
+        let first = parent * BRANCHING + 1;
+        // Lanes: the five children, then three spare lanes (computed like
+        // the up child and dropped): eight lanes vectorise, five did not.
+        let sa = [0.0, ss, sc, -ss, -sc, 0.0, 0.0, 0.0];
+        let ca = [0.0, sc, -ss, -sc, ss, 0.0, 0.0, 0.0];
+        let mut dx = [0.0; 8];
+        let mut dy = [1.0; 8];
+        let mut dz = [0.0; 8];
+        let mut e1x = [sc; 8];
+        let mut e1y = [0.0; 8];
+        let mut e1z = [-ss; 8];
+        let mut e2x = [ss; 8];
+        let mut e2y = [0.0; 8];
+        let mut e2z = [sc; 8];
         // Base direction and two unit vectors perpendicular to it, per child:
-        // up, then the azimuth spin + (j−1)·90° (quarter turns of (sin, cos)).
-        let horizon = |sa: f64, ca: f64| {
-            let d = DVec3::new(
-                self.horizon_cos * sa,
-                self.horizon_sin,
-                self.horizon_cos * ca,
-            );
-            let tangent = DVec3::new(ca, 0.0, -sa);
-            (d, tangent, d.cross(tangent))
-        };
-        let bases = [
-            (DVec3::Y, DVec3::new(sc, 0.0, -ss), DVec3::new(ss, 0.0, sc)),
-            horizon(ss, sc),
-            horizon(sc, -ss),
-            horizon(-ss, -sc),
-            horizon(-sc, ss),
-        ];
-        let mut out = [DVec3::ZERO; 5];
-        for (j, (slot, &(dir, e1, e2))) in out.iter_mut().zip(&bases).enumerate() {
-            let child = parent * BRANCHING + 1 + j as u64;
-            let h = hash(self.spec.seed, child, 0xC41D);
-            // A random point of the unit disc (points of the square outside it
-            // are pulled onto its rim), scaled to tan(jitter).
-            let p = 2.0 * unit(h, 0) - 1.0;
-            let q = 2.0 * unit(h, 21) - 1.0;
+        // up, then the azimuth spin + (j−1)·90° (quarter turns of (sin, cos));
+        // the second is `d × tangent` written out as glam's `cross`.
+        for j in 1..5 {
+            let (d, tan) = ((hc * sa[j], hs, hc * ca[j]), (ca[j], 0.0, -sa[j]));
+            (dx[j], dy[j], dz[j]) = d;
+            (e1x[j], e1y[j], e1z[j]) = tan;
+            e2x[j] = d.1 * tan.2 - tan.1 * d.2;
+            e2y[j] = d.2 * tan.0 - tan.2 * d.0;
+            e2z[j] = d.0 * tan.1 - tan.0 * d.1;
+        }
+        let mut u0 = [0.0; 8];
+        let mut u21 = [0.0; 8];
+        let mut u42 = [0.0; 8];
+        // Each child's three random numbers (21-bit values convert exactly
+        // through i32, which vectorises; u64 does not).
+        for j in 0..5 {
+            let h = hash(self.spec.seed, first + j as u64, 0xC41D);
+            let unit =
+                |shift: u32| ((h >> shift) & 0x1F_FFFF) as i32 as f64 * (1.0 / (1u64 << 21) as f64);
+            (u0[j], u21[j], u42[j]) = (unit(0), unit(21), unit(42));
+        }
+        let mut ox = [0.0; 8];
+        let mut oy = [0.0; 8];
+        let mut oz = [0.0; 8];
+        for j in 0..8 {
+            // A random point of the unit disc (points of the square outside
+            // it are pulled onto its rim), scaled to tan(jitter); tj / 1 is
+            // tj exactly, the plain form's other branch.
+            let p = 2.0 * u0[j] - 1.0;
+            let q = 2.0 * u21[j] - 1.0;
             let m2 = p * p + q * q;
-            let k = if m2 > 1.0 {
-                self.tan_jitter / m2.sqrt()
-            } else {
-                self.tan_jitter
-            };
-            let mut d = (dir + (e1 * p + e2 * q) * k).normalize();
-            if d.y < 0.0 {
-                d.y *= self.down_scale;
-            }
-            let rho = 0.7 + 0.3 * unit(h, 42);
-            let mut off = d * (base_len * rho);
+            let k = tj / if m2 > 1.0 { m2.sqrt() } else { 1.0 };
+            // The tip moved by it, normalised as glam's `normalize`.
+            let x = dx[j] + (e1x[j] * p + e2x[j] * q) * k;
+            let y = dy[j] + (e1y[j] * p + e2y[j] * q) * k;
+            let z = dz[j] + (e1z[j] * p + e2z[j] * q) * k;
+            let rl = 1.0 / ((x * x) + (y * y) + (z * z)).sqrt();
+            let (x, y, z) = (x * rl, y * rl, z * rl);
+            // Downward components shortened; length (1 − s)·r·ρ.
+            let y = y * if y < 0.0 { down } else { 1.0 };
+            let len = base_len * (0.7 + 0.3 * u42[j]);
+            ox[j] = x * len;
+            oy[j] = y * len;
+            oz[j] = z * len;
+        }
+        let mut out = [DVec3::ZERO; 5];
+        for j in 0..5 {
+            out[j] = DVec3::new(ox[j], oy[j], oz[j]);
+        }
+        // Evolution's turn about the vertical, then the f32 rounding.
+        for (j, off) in out.iter_mut().enumerate() {
             if level_rate != 0.0 {
-                let f = 2.0 * unit(hash(self.spec.seed, child, 0xE70), 0) - 1.0;
+                let f = 2.0 * unit(hash(self.spec.seed, first + j as u64, 0xE70), 0) - 1.0;
                 let (s, c) = (level_rate * f).sin_cos();
-                off = DVec3::new(off.x * c + off.z * s, off.y, off.z * c - off.x * s);
+                *off = DVec3::new(off.x * c + off.z * s, off.y, off.z * c - off.x * s);
             }
-            // Rounded to f32 (0.06 mm in a kilometre; SPEC section 3 is
-            // silent on precision), so that a static tree's offsets keep in
-            // half the memory and read back exactly as generated.
-            *slot = off.as_vec3().as_dvec3();
+            *off = off.as_vec3().as_dvec3();
         }
         out
     }
@@ -485,6 +523,112 @@ mod tests {
                 (s - s_ref).abs() < 1e-15 && (c - c_ref).abs() < 1e-15,
                 "{m}"
             );
+        }
+    }
+
+    /// The offsets child by child, as SPEC section 3 reads: the reference
+    /// the lane form of [`CloudGenerator::child_offsets`] must match.
+    fn plain_child_offsets(
+        g: &CloudGenerator,
+        parent: u64,
+        parent_level: u32,
+        r: f64,
+        t: f64,
+    ) -> [DVec3; 5] {
+        let set_hash = hash(g.spec.seed, parent, 0x5E7);
+        let (ss, sc) = spin_sin_cos(set_hash);
+        let base_len = g.offset_scale * r;
+        let level_rate = if g.spec.evolution != 0.0 && t != 0.0 {
+            g.spec.evolution * t * g.spec.child_scale.powi(-(parent_level as i32))
+        } else {
+            0.0
+        };
+        // Base direction and two unit vectors perpendicular to it, per child:
+        // up, then the azimuth spin + (j−1)·90° (quarter turns of (sin, cos)).
+        let horizon = |sa: f64, ca: f64| {
+            let d = DVec3::new(g.horizon_cos * sa, g.horizon_sin, g.horizon_cos * ca);
+            let tangent = DVec3::new(ca, 0.0, -sa);
+            (d, tangent, d.cross(tangent))
+        };
+        let bases = [
+            (DVec3::Y, DVec3::new(sc, 0.0, -ss), DVec3::new(ss, 0.0, sc)),
+            horizon(ss, sc),
+            horizon(sc, -ss),
+            horizon(-ss, -sc),
+            horizon(-sc, ss),
+        ];
+        let mut out = [DVec3::ZERO; 5];
+        for (j, (slot, &(dir, e1, e2))) in out.iter_mut().zip(&bases).enumerate() {
+            let child = parent * BRANCHING + 1 + j as u64;
+            let h = hash(g.spec.seed, child, 0xC41D);
+            // A random point of the unit disc (points of the square outside it
+            // are pulled onto its rim), scaled to tan(jitter).
+            let p = 2.0 * unit(h, 0) - 1.0;
+            let q = 2.0 * unit(h, 21) - 1.0;
+            let m2 = p * p + q * q;
+            let k = if m2 > 1.0 {
+                g.tan_jitter / m2.sqrt()
+            } else {
+                g.tan_jitter
+            };
+            let mut d = (dir + (e1 * p + e2 * q) * k).normalize();
+            if d.y < 0.0 {
+                d.y *= g.down_scale;
+            }
+            let rho = 0.7 + 0.3 * unit(h, 42);
+            let mut off = d * (base_len * rho);
+            if level_rate != 0.0 {
+                let f = 2.0 * unit(hash(g.spec.seed, child, 0xE70), 0) - 1.0;
+                let (s, c) = (level_rate * f).sin_cos();
+                off = DVec3::new(off.x * c + off.z * s, off.y, off.z * c - off.x * s);
+            }
+            // Rounded to f32 (0.06 mm in a kilometre; SPEC section 3 is
+            // silent on precision), so that a static tree's offsets keep in
+            // half the memory and read back exactly as generated.
+            *slot = off.as_vec3().as_dvec3();
+        }
+        out
+    }
+
+    /// The lane form gives the plain form's offsets bit for bit: static and
+    /// evolving clouds, several levels, radii and seeds, and sets with no
+    /// spin (exact zeros in the bases).
+    #[test]
+    fn child_offsets_match_the_plain_formula() {
+        for (seed, evolution, t) in [(1, 0.0, 0.0), (7, 0.3, 12.5), (3, -0.05, 1.0)] {
+            let g = CloudGenerator::with_offset_budget(
+                CloudSpec {
+                    seed,
+                    evolution,
+                    ..spec()
+                },
+                0,
+            );
+            // Parents whose set is not spun (angle 0: sin 0, cos 1, and
+            // signed zeros in the bases), found by their hash.
+            let unspun: Vec<u64> = (0..40_000_000u64)
+                .filter(|&p| hash(seed, p, 0x5E7) & ((1 << SPIN_BITS) - 1) == 0)
+                .take(3)
+                .collect();
+            assert!(!unspun.is_empty(), "seed {seed}");
+            for parent in (0..20_000u64)
+                .chain([5u64.pow(9), 5u64.pow(12) + 3])
+                .chain(unspun)
+            {
+                let level = (parent as f64).log(5.0) as u32;
+                let r = 100.0 * 0.58f64.powi(level as i32);
+                let (lanes, plain) = (
+                    g.child_offsets(parent, level, r, t),
+                    plain_child_offsets(&g, parent, level, r, t),
+                );
+                for (a, b) in lanes.iter().zip(&plain) {
+                    assert_eq!(
+                        a.to_array().map(f64::to_bits),
+                        b.to_array().map(f64::to_bits),
+                        "seed {seed}, parent {parent}"
+                    );
+                }
+            }
         }
     }
 
