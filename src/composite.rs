@@ -458,7 +458,17 @@ fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
     for (h, &p) in list.iter().zip(place.iter()) {
         sorted[p as usize] = *h;
     }
-    list.copy_from_slice(&sorted[..n]);
+    // Field by field: a copy of whole hits (`copy_from_slice`, or a loop
+    // the compiler turns into one) is a call to `memmove`, whose dispatch
+    // on the size cost more than these few hits' stores (with the
+    // insert by swaps in `fast`: table1 level 6 0.99, level 8 0.994, by
+    // trial).
+    for (d, s) in list.iter_mut().zip(&sorted) {
+        d.entry = s.entry;
+        d.order = s.order;
+        d.transmittance = s.transmittance;
+        d.cos_sun = s.cos_sun;
+    }
     true
 }
 

@@ -350,12 +350,12 @@ impl<L: RunTests> BandPixels<'_, L> {
             }
             if t <= self.cut_below {
                 list.truncate(keep);
-                list.insert(at, hit);
+                insert_by_swaps(list, at, hit);
                 self.saturation[px] = list[keep].entry;
             } else {
                 // Rounding in the new order left Π just above min_t: the
                 // pixel is open again, and so is its block's bound.
-                list.insert(at, hit);
+                insert_by_swaps(list, at, hit);
                 self.product[px] = t;
                 self.saturation[px] = f64::INFINITY;
                 self.block_max[cl * self.blocks + j / ROW_LANES] = f64::INFINITY;
@@ -384,6 +384,20 @@ impl<L: RunTests> BandPixels<'_, L> {
         list.truncate(above + 1);
         self.saturation[px] = list[above].entry;
     }
+}
+
+/// `list.insert(at, hit)` without its call to `memmove`: a saturated
+/// list holds a few hits (table1 level 6: 5), and moving them one by one
+/// costs less than the call's dispatch on the size (see `rank_sort`'s
+/// copy; the two together: level 6 0.99, level 8 0.994, level 10 even,
+/// by `bench --trial-pairs`).
+#[inline(always)]
+fn insert_by_swaps(list: &mut Vec<Hit>, at: usize, hit: Hit) {
+    let mut carry = hit;
+    for h in &mut list[at..] {
+        std::mem::swap(h, &mut carry);
+    }
+    list.push(carry);
 }
 
 /// The frame-buffer pixels one band owns, its columns of every row,

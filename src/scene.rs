@@ -206,7 +206,10 @@ pub struct FrameSetup<'a> {
 
 impl FrameSetup<'_> {
     /// The five children of a camera-space sphere of cloud `cloud`.
-    #[inline]
+    /// Always inlined: called out of line, it ran in the baseline build
+    /// (two lanes, not the AVX build's four, for the offsets), which a
+    /// change elsewhere in the band code once made the compiler choose.
+    #[inline(always)]
     pub fn children(&self, cloud: usize, s: &Sphere) -> [Sphere; 5] {
         let pose = &self.pose;
         self.clouds[cloud]
