@@ -685,14 +685,21 @@ fn unwritable_output_folder_fails_before_frame_one() {
 fn realtime_modes_report_lateness_and_drops() {
     let d = tempfile::tempdir().unwrap();
     assert_ffmpeg();
-    // 500 fps: far faster than this scene renders on one thread.
+    // 1000 fps (the most allowed) at 400×300: slots of 1 ms against frames
+    // of ~10 ms on one thread on a quiet host. (At 500 fps and 200×150 a
+    // quiet host rendered in ~2.5 ms against 2 ms slots: near enough that
+    // a faster renderer would have dropped none.)
     let cfg = slow_config(d.path(), "  video: rt.mkv\n");
     let o = render(
         &cfg,
         &[
             "--realtime=drop",
             "--set",
-            "path.fps=500",
+            "path.fps=1000",
+            "--set",
+            "image.width=400",
+            "--set",
+            "image.height=300",
             "--frames",
             "1-60",
         ],
@@ -720,7 +727,17 @@ fn realtime_modes_report_lateness_and_drops() {
     let cfg = slow_config(d.path(), "");
     let (stdout, _) = ok(&render(
         &cfg,
-        &["--realtime", "--set", "path.fps=500", "--frames", "1-20"],
+        &[
+            "--realtime",
+            "--set",
+            "path.fps=1000",
+            "--set",
+            "image.width=400",
+            "--set",
+            "image.height=300",
+            "--frames",
+            "1-20",
+        ],
     ));
     assert!(stdout.contains("real time (Clock)"), "{stdout}");
     let j: serde_json::Value =
