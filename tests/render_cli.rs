@@ -689,20 +689,18 @@ fn realtime_modes_report_lateness_and_drops() {
     // of ~10 ms on one thread on a quiet host. (At 500 fps and 200×150 a
     // quiet host rendered in ~2.5 ms against 2 ms slots: near enough that
     // a faster renderer would have dropped none.)
+    let fast_slots = [
+        "--set",
+        "path.fps=1000",
+        "--set",
+        "image.width=400",
+        "--set",
+        "image.height=300",
+    ];
     let cfg = slow_config(d.path(), "  video: rt.mkv\n");
     let o = render(
         &cfg,
-        &[
-            "--realtime=drop",
-            "--set",
-            "path.fps=1000",
-            "--set",
-            "image.width=400",
-            "--set",
-            "image.height=300",
-            "--frames",
-            "1-60",
-        ],
+        &[&["--realtime=drop", "--frames", "1-60"], &fast_slots[..]].concat(),
     );
     let (stdout, _) = ok(&o);
     assert!(stdout.contains("real time (Drop)"), "{stdout}");
@@ -727,17 +725,7 @@ fn realtime_modes_report_lateness_and_drops() {
     let cfg = slow_config(d.path(), "");
     let (stdout, _) = ok(&render(
         &cfg,
-        &[
-            "--realtime",
-            "--set",
-            "path.fps=1000",
-            "--set",
-            "image.width=400",
-            "--set",
-            "image.height=300",
-            "--frames",
-            "1-20",
-        ],
+        &[&["--realtime", "--frames", "1-20"], &fast_slots[..]].concat(),
     ));
     assert!(stdout.contains("real time (Clock)"), "{stdout}");
     let j: serde_json::Value =
