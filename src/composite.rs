@@ -464,10 +464,15 @@ fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
     // insert by swaps in `fast`: table1 level 6 0.99, level 8 0.994, by
     // trial).
     for (d, s) in list.iter_mut().zip(&sorted) {
-        d.entry = s.entry;
-        d.order = s.order;
-        d.transmittance = s.transmittance;
-        d.cos_sun = s.cos_sun;
+        // Destructured whole, so that a field added to `Hit` cannot be
+        // left out of the copy.
+        let Hit {
+            entry,
+            order,
+            transmittance,
+            cos_sun,
+        } = *s;
+        (d.entry, d.order, d.transmittance, d.cos_sun) = (entry, order, transmittance, cos_sun);
     }
     true
 }

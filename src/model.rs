@@ -105,10 +105,12 @@ fn hash(seed: u64, index: u64, salt: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Uniform in [0, 1) from 21 bits of `h` starting at bit `shift`.
+/// Uniform in [0, 1) from 21 bits of `h` starting at bit `shift`. The
+/// 21-bit value converts through `i32` (exactly, as through `u64`): that
+/// conversion vectorises, in `CloudGenerator::child_offsets`' lanes.
 #[inline]
 fn unit(h: u64, shift: u32) -> f64 {
-    ((h >> shift) & 0x1F_FFFF) as f64 * (1.0 / (1u64 << 21) as f64)
+    ((h >> shift) & 0x1F_FFFF) as i32 as f64 * (1.0 / (1u64 << 21) as f64)
 }
 
 /// Bits of a spin angle (`unit`'s 21) and of each of its three table
@@ -296,13 +298,10 @@ impl CloudGenerator {
         let mut u0 = [0.0; 8];
         let mut u21 = [0.0; 8];
         let mut u42 = [0.0; 8];
-        // Each child's three random numbers (21-bit values convert exactly
-        // through i32, which vectorises; u64 does not).
+        // Each child's three random numbers.
         for j in 0..5 {
             let h = hash(self.spec.seed, first + j as u64, 0xC41D);
-            let unit =
-                |shift: u32| ((h >> shift) & 0x1F_FFFF) as i32 as f64 * (1.0 / (1u64 << 21) as f64);
-            (u0[j], u21[j], u42[j]) = (unit(0), unit(21), unit(42));
+            (u0[j], u21[j], u42[j]) = (unit(h, 0), unit(h, 21), unit(h, 42));
         }
         let mut ox = [0.0; 8];
         let mut oy = [0.0; 8];
