@@ -737,6 +737,23 @@ fn realtime_modes_report_lateness_and_drops() {
 }
 
 /// The child processes of `pid` (from /proc).
+/// Sends SIGKILL to its processes when dropped, so that a test failing
+/// half-way leaves none running. Only for processes that are not the
+/// test's own children (those are reaped by `wait`, and their pids free
+/// for reuse): an orphan's pid stays its own until it exits.
+struct KillOnDrop(Vec<u32>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        for pid in &self.0 {
+            let _ = Command::new("kill")
+                .args(["-9", &pid.to_string()])
+                .stderr(Stdio::null())
+                .status();
+        }
+    }
+}
+
 fn children(pid: u32) -> Vec<u32> {
     std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
         .unwrap_or_default()
@@ -830,6 +847,9 @@ fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
         .unwrap();
     wait_for_frames(&out, 2, &mut child);
     let ffmpeg = children(child.id());
+    // Whichever way the test ends, the fake (which outlives the run in
+    // its own process group) ends with it.
+    let reaper = KillOnDrop(ffmpeg.clone());
     assert_eq!(ffmpeg.len(), 1, "one ffmpeg child: {ffmpeg:?}");
     let pid = child.id().to_string();
     let started = Instant::now();
@@ -842,10 +862,7 @@ fn sigterm_interrupts_and_a_second_signal_exits_at_once() {
     Command::new("kill").args(["-INT", &pid]).status().unwrap();
     let s = child.wait().unwrap();
     let waited = started.elapsed();
-    // The fake outlives us in its own process group: end it.
-    let _ = Command::new("kill")
-        .args(["-9", &ffmpeg[0].to_string()])
-        .status();
+    drop(reaper);
     assert_eq!(s.code(), Some(130), "the second signal exits at once");
     assert!(
         waited < Duration::from_secs(20),
