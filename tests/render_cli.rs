@@ -736,7 +736,6 @@ fn realtime_modes_report_lateness_and_drops() {
     assert_eq!(j["dropped_frames"].as_array().unwrap().len(), 0);
 }
 
-/// The child processes of `pid` (from /proc).
 /// Sends SIGKILL to its processes when dropped, so that a test failing
 /// half-way leaves none running. Only for processes that are not the
 /// test's own children (those are reaped by `wait`, and their pids free
@@ -754,6 +753,7 @@ impl Drop for KillOnDrop {
     }
 }
 
+/// The child processes of `pid` (from /proc).
 fn children(pid: u32) -> Vec<u32> {
     std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
         .unwrap_or_default()
