@@ -251,11 +251,20 @@ struct BandPixels<'a, L: RunTests> {
 /// hits later changes nothing it tests (its runs' occlusion tests read
 /// other pixels): the same hits, counters and image.
 ///
-/// Used for leaves one run of rows tall (level 8's), whose columns are one
-/// run each: level 8 two threads 0.95, 1920×1080 0.95–0.96, level 6 even
-/// (interleaved A/B, 11 rounds). Taller leaves' runs already hold two full
-/// quads each; batching them too cost +12% instructions (writing every
-/// lane) and level 6 +2–5%, so they store as they go.
+/// Used for every leaf rendered on its own. Leaves one run of rows tall
+/// (level 8's), whose columns are one run each: level 8 two threads 0.95,
+/// 1920×1080 0.95–0.96 (interleaved A/B, 11 rounds, session 5, with room
+/// for 64 hits). Taller leaves (level 6's, about 23 rows) were left to
+/// store as they went while the batch held 64 hits: a leaf of theirs
+/// computes about 200, so it overflowed every few columns and level 6
+/// read +2–5%. With room for 512, a whole leaf's chains overlap before
+/// its first store: table1 level 6 0.947–0.965, 1920×1080 0.966–0.977,
+/// level 10 with level of detail 0.964–0.965 (`bench --trial-pairs`,
+/// session 14; 256 read 1.008 against 512 at level 6, 2048 even).
+///
+/// Not used for a [`render_leaf_group`]'s leaves, which may meet one pixel
+/// between them: batched at the group's end, level 10 read 1.006 (1.034
+/// with the batch stored only when full), as a batch of quads did.
 struct HitBatch<'a> {
     hits: &'a mut [PendingHit],
     len: usize,
@@ -287,10 +296,10 @@ struct PendingHit {
     cos_sun: f64,
 }
 
-/// Capacity of a [`HitBatch`] (2 KiB, in L1): room for 16 quads. The
+/// Capacity of a [`HitBatch`] (16 KiB, in L1): room for 128 quads. The
 /// unit tests' build takes 16, so that leaves overflow it mid-leaf often
 /// (`batched_leaves_render_the_classic_image`).
-const BATCH: usize = if cfg!(test) { 16 } else { 64 };
+const BATCH: usize = if cfg!(test) { 16 } else { 512 };
 
 impl<L: RunTests> BandPixels<'_, L> {
     /// The saturation depths of the run of [`ROW_LANES`] rows from row
@@ -1306,7 +1315,7 @@ fn render_leaf<L: RunTests>(
         let mut j = j0;
         while j <= j1 {
             let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
-            leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
+            leaf.render_run::<_, true>(px, cl, j, wanted, column, stats);
             j += ROW_LANES;
         }
         leaf.key = key;
@@ -2017,45 +2026,54 @@ mod tests {
         );
     }
 
-    /// The table1 scene at level 8, 800×600 (leaves one run tall, their
-    /// hits batched; the test build's batch of 16 is stored mid-leaf
-    /// whenever a leaf has over 8 hits; at smaller sizes level 8's leaves
-    /// go in groups, unbatched): the fast image is the classic one to SPEC
-    /// section 5's tolerance, pixel by pixel, and covers the cloud; without
-    /// occlusion it stores exactly the classic renderer's number of hits.
-    /// A hit lost or stored at the wrong pixel by the batch shows here
-    /// (dropping each batch's last hit fails it).
+    /// The table1 scene, 800×600, at level 8 (leaves one run tall) and
+    /// level 6 (leaves about 23 rows tall), every leaf's hits batched; the
+    /// test build's batch of 16 is stored mid-leaf whenever a leaf has
+    /// over 8 hits (a level-6 leaf, every few runs; at smaller sizes level
+    /// 8's leaves go in groups, unbatched): the fast image is the classic
+    /// one to SPEC section 5's tolerance, pixel by pixel, and covers the
+    /// cloud; without occlusion it stores exactly the classic renderer's
+    /// number of hits. A hit lost or stored at the wrong pixel by the
+    /// batch shows here (dropping each batch's last hit fails it).
     #[test]
     fn batched_leaves_render_the_classic_image() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
         let text = std::fs::read_to_string(path).unwrap();
-        let sets = ["cloud.levels=8"].map(String::from);
-        let cfg = crate::config::parse(&text, "table1.yaml", &sets).unwrap();
-        let scene = cfg.scene();
-        let frame = scene.frame(cfg.camera_pose(), 0.0);
-        let (fast, stats) = render(&frame, FastOptions::default());
-        let mut classic = FrameBuffer::new(0, 0);
-        let classic_stats = crate::classic::render_into(&frame, Isa::Detect, &mut classic);
-        // Without occlusion every chord is computed and stored: exactly the
-        // classic renderer's count.
-        let all = FastOptions {
-            occlusion: false,
-            ..FastOptions::default()
-        };
-        let (_, all_stats) = render(&frame, all);
-        assert_eq!(all_stats.hits_computed, classic_stats.hits_computed);
-        let mut covered = 0;
-        for (k, (a, b)) in fast.rgba().iter().zip(classic.rgba()).enumerate() {
-            assert!(
-                (a[3] - b[3]).abs() <= 1e-4,
-                "pixel {k}: alpha {a:?} vs {b:?}"
-            );
-            for ch in 0..3 {
-                assert!((a[ch] - b[ch]).abs() <= 1e-3, "pixel {k}: {a:?} vs {b:?}");
+        for level in [8, 6] {
+            let sets = [format!("cloud.levels={level}")];
+            let cfg = crate::config::parse(&text, "table1.yaml", &sets).unwrap();
+            let scene = cfg.scene();
+            let frame = scene.frame(cfg.camera_pose(), 0.0);
+            let (fast, stats) = render(&frame, FastOptions::default());
+            let mut classic = FrameBuffer::new(0, 0);
+            let classic_stats = crate::classic::render_into(&frame, Isa::Detect, &mut classic);
+            // Without occlusion every chord is computed and stored: exactly
+            // the classic renderer's count.
+            let all = FastOptions {
+                occlusion: false,
+                ..FastOptions::default()
+            };
+            let (_, all_stats) = render(&frame, all);
+            assert_eq!(all_stats.hits_computed, classic_stats.hits_computed);
+            let mut covered = 0;
+            for (k, (a, b)) in fast.rgba().iter().zip(classic.rgba()).enumerate() {
+                assert!(
+                    (a[3] - b[3]).abs() <= 1e-4,
+                    "level {level} pixel {k}: alpha {a:?} vs {b:?}"
+                );
+                for ch in 0..3 {
+                    assert!(
+                        (a[ch] - b[ch]).abs() <= 1e-3,
+                        "level {level} pixel {k}: {a:?} vs {b:?}"
+                    );
+                }
+                covered += (b[3] > 0.0) as usize;
             }
-            covered += (b[3] > 0.0) as usize;
+            assert!(
+                covered > 5_000,
+                "level {level}: the cloud covers {covered} pixels"
+            );
+            assert!(stats.hits_computed > 50_000, "level {level}: {stats:?}");
         }
-        assert!(covered > 5_000, "the cloud covers {covered} pixels");
-        assert!(stats.hits_computed > 50_000, "{stats:?}");
     }
 }
