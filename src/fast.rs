@@ -1370,16 +1370,40 @@ fn render_leaf_group<L: RunTests>(
     let group = &mut group[..leaves.len()];
     let j = rows.0 as usize;
     let wanted = (1u32 << (rows.1 - rows.0 + 1)) - 1;
+    // The slice test (seed eqs. 1–3, `LeafLanes::set_slice`'s) of every
+    // leaf at once, in lanes (eight, the spare ones off every slice: a
+    // radius of −1), and then only the leaves that meet the column's slice
+    // are visited: the same distances and the same leaves, without a
+    // branch per leaf whose outcome the predictor cannot know (table1
+    // level 10 0.986, level 8 0.996, `bench --trial-pairs`, session 14).
+    // A NaN distance meets no slice here where `set_slice`
+    // lets it through, but a NaN centre gives no hit either way.
+    let mut cx = [0.0f64; 8];
+    let mut cz = [0.0f64; 8];
+    let mut radius = [-1.0f64; 8];
+    for (l, (leaf, c)) in group.iter().enumerate() {
+        (cx[l], cz[l], radius[l]) = (c.x, c.z, leaf.geo.r);
+    }
     for (cl, slice) in (cl0..).zip(&band.slices[cl0..cl1 + 1]) {
         let column = proj.column_lanes(band.first + cl as u32);
         let sun_a = slice_sun(slice, sun);
-        for (leaf, c) in group.iter_mut() {
-            stats.spheres_tested += 1;
-            if leaf.set_slice(slice, *c, sun_a) {
-                // Stored at once: the group's leaves may meet one pixel,
-                // and each tests what those before it stored.
-                leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
-            }
+        let mut d = [0.0f64; 8];
+        let mut meets = 0u32;
+        for l in 0..8 {
+            d[l] = cx[l] * slice.cos_beta - cz[l] * slice.sin_beta;
+            meets |= ((d[l].abs() < radius[l]) as u32) << l;
+        }
+        stats.spheres_tested += group.len() as u64;
+        while meets != 0 {
+            let l = meets.trailing_zeros() as usize;
+            meets &= meets - 1;
+            let (leaf, c) = &mut group[l];
+            leaf.geo.d2 = d[l] * d[l];
+            leaf.geo.a = slice.forward_coordinate(*c);
+            leaf.geo.sun_a = sun_a;
+            // Stored at once: the group's leaves may meet one pixel, and
+            // each tests what those before it stored.
+            leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
         }
     }
 }
