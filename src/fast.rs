@@ -301,6 +301,12 @@ struct PendingHit {
 /// (`batched_leaves_render_the_classic_image`).
 const BATCH: usize = if cfg!(test) { 16 } else { 512 };
 
+/// Runs of a taller leaf's column whose candidate rows are gathered into
+/// one mask ([`LeafLanes::batch_candidates`]): 64 rows, a `u64`. The unit
+/// tests' build takes one run, so that chunks end mid-column and the
+/// batch of 16 is stored between them.
+const CHUNK_RUNS: usize = if cfg!(test) { 1 } else { 8 };
+
 impl<L: RunTests> BandPixels<'_, L> {
     /// The saturation depths of the run of [`ROW_LANES`] rows from row
     /// `j` of band column `cl` (into the padding below the last row). Cut
@@ -1307,18 +1313,32 @@ fn render_leaf<L: RunTests>(
         let column = proj.column_lanes(i);
         let (j0, j1) = (j0 as usize, j1 as usize);
         // The runs tested by this column's entry bound when it is the
-        // later one (NaN, without occlusion, leaves the sphere's). Set in
-        // place and put back: a copy of the leaf per column was 4–7%
-        // slower (level 6, 1920×1080).
-        let key = leaf.key;
-        leaf.key = key.max(column_entry_bound(&leaf.geo, widened_r2));
-        let mut j = j0;
-        while j <= j1 {
-            let wanted = (1u32 << (j1 - j + 1).min(ROW_LANES)) - 1;
-            leaf.render_run::<_, true>(px, cl, j, wanted, column, stats);
-            j += ROW_LANES;
+        // later one (NaN, without occlusion, leaves the sphere's).
+        let key = leaf.key.max(column_entry_bound(&leaf.geo, widened_r2));
+        let g = &leaf.geo;
+        // The column's candidate rows (open, and passing the discriminant
+        // test of `LeafLanes::render_open_run`) gathered a chunk of
+        // `CHUNK_RUNS` runs at a time into one mask, then their hits: no
+        // branch per run on whether it is open, and a quad may take rows
+        // of two runs (table1, against run by run: level 6 0.972,
+        // 1920×1080 0.983, level 10 with level of detail 0.975, `bench
+        // --trial-pairs`, session 14).
+        let mut chunk = j0;
+        while chunk <= j1 {
+            let last = j1.min(chunk + CHUNK_RUNS * ROW_LANES - 1);
+            let mut candidates = 0u64;
+            let mut j = chunk;
+            while j <= last {
+                let wanted = (1u32 << (last - j + 1).min(ROW_LANES)) - 1;
+                let open = wanted & px.tests.open_rows(key, px.saturation_run(cl, j));
+                let (cos_g, sin_g) = lane_run(column, j);
+                let near = px.tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g);
+                candidates |= ((open & near) as u64) << (j - chunk);
+                j += ROW_LANES;
+            }
+            leaf.batch_candidates(px, cl, chunk, candidates, column, stats);
+            chunk += CHUNK_RUNS * ROW_LANES;
         }
-        leaf.key = key;
     }
     leaf.store_batch(px, stats);
 }
@@ -1582,6 +1602,56 @@ impl LeafLanes {
                 valid &= valid - 1;
                 let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
                 self.store::<L, false>(px, cl, j0 + k, hit, stats);
+            }
+        }
+    }
+
+    /// Seed steps 5–6 for the candidate rows `candidates` (bit k: row
+    /// `j0 + k`) of band column `cl`, whose ray directions are `column`,
+    /// into the batch ([`HitBatch`]): as [`Self::render_rows`] does for a
+    /// run, a quad from each candidate left with another among its next
+    /// three rows, a lone candidate by the scalar form. A quad's rows past
+    /// the candidates read the column's next directions or its padding,
+    /// and are not candidates.
+    #[inline(always)]
+    fn batch_candidates<L: RunTests>(
+        &self,
+        px: &mut BandPixels<L>,
+        cl: usize,
+        j0: usize,
+        candidates: u64,
+        (cos_col, sin_col): (&[f64], &[f64]),
+        stats: &mut RenderStats,
+    ) {
+        // Room for every lane the chunk can write: its quads take
+        // disjoint windows of four rows, one slot a lane at most.
+        if px.batch.len + CHUNK_RUNS * ROW_LANES + 1 > BATCH {
+            self.store_batch(px, stats);
+        }
+        let mut rest = candidates;
+        while rest != 0 {
+            let k0 = rest.trailing_zeros() as usize;
+            let four = ((rest >> k0) & 0xF) as u32;
+            rest &= !(0xF << k0);
+            let j = j0 + k0;
+            if four == 1 {
+                if let Some(hit) = lanes::hit_row(&self.geo, cos_col[j], sin_col[j]) {
+                    px.batch.write(cl, j, hit);
+                    px.batch.len += 1;
+                }
+                continue;
+            }
+            let quad = px.tests.hit_quad(
+                &self.geo,
+                cos_col[j..j + 4].try_into().unwrap(),
+                sin_col[j..j + 4].try_into().unwrap(),
+            );
+            // Every lane written, the length advanced by the valid ones.
+            let valid = four & quad.valid;
+            for k in 0..4 {
+                let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
+                px.batch.write(cl, j + k, hit);
+                px.batch.len += (valid >> k & 1) as usize;
             }
         }
     }
