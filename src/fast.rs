@@ -1423,7 +1423,7 @@ fn render_leaf_group<L: RunTests>(
             leaf.geo.sun_a = sun_a;
             // Stored at once: the group's leaves may meet one pixel, and
             // each tests what those before it stored.
-            leaf.render_run::<_, false>(px, cl, j, wanted, column, stats);
+            leaf.render_run(px, cl, j, wanted, column, stats);
         }
     }
 }
@@ -1498,11 +1498,14 @@ impl LeafLanes {
 
     /// Seed steps 5–7 for the rows `wanted` of the run from row `j` of band
     /// column `cl` (its ray directions `column`, [`Projection::column_lanes`]): the occlusion test
-    /// first (the pixel's saturation depth is not in front of the sphere;
-    /// the cheaper test, and the one that fails most under a saturated
-    /// front), then [`Self::render_open_run`].
+    /// (the pixel's saturation depth is not in front of the sphere), then
+    /// [`Self::render_open_run`] on its open rows, none or some, each hit
+    /// stored at once (a [`render_leaf_group`]'s leaves): the
+    /// discriminant test of a closed run costs less than a branch on
+    /// whether it is closed, which a quarter of level 10's runs are (table1
+    /// level 10 0.986, level 8 0.997, `bench --trial-pairs`, session 14).
     #[inline(always)]
-    fn render_run<L: RunTests, const BATCHED: bool>(
+    fn render_run<L: RunTests>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -1512,9 +1515,7 @@ impl LeafLanes {
         stats: &mut RenderStats,
     ) {
         let open = wanted & px.tests.open_rows(self.key, px.saturation_run(cl, j));
-        if open != 0 {
-            self.render_open_run::<L, BATCHED>(px, cl, j, open, column, stats);
-        }
+        self.render_open_run::<L, false>(px, cl, j, open, column, stats);
     }
 
     /// Seed steps 5–7 for a run whose open rows (wanted, and passing the
