@@ -1395,9 +1395,11 @@ fn render_leaf_group<L: RunTests>(
     // radius of −1), and then only the leaves that meet the column's slice
     // are visited: the same distances and the same leaves, without a
     // branch per leaf whose outcome the predictor cannot know (table1
-    // level 10 0.986, level 8 0.996, `bench --trial-pairs`, session 14).
-    // A NaN distance meets no slice here where `set_slice`
-    // lets it through, but a NaN centre gives no hit either way.
+    // level 10 0.986, `bench --trial-pairs`; interleaved, level 10
+    // 0.97–0.99 and LOD 0.98–1.03; session 14). The test is `|d| < r`:
+    // written `!(|d| ≥ r)`, as `set_slice` has it, level 10 read 0.997. A
+    // NaN distance therefore meets no slice here where `set_slice` lets it
+    // through, but a NaN centre gives no hit either way.
     let mut cx = [0.0f64; 8];
     let mut cz = [0.0f64; 8];
     let mut radius = [-1.0f64; 8];
