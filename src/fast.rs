@@ -253,12 +253,13 @@ struct BandPixels<'a, L: RunTests> {
 ///
 /// Used for every leaf rendered on its own. Leaves one run of rows tall
 /// (level 8's), whose columns are one run each: level 8 two threads 0.95,
-/// 1920×1080 0.95–0.96 (interleaved A/B, 11 rounds, session 5, with room
+/// 1920×1080 0.95–0.96 (interleaved A/B, 11 rounds, session 6, with room
 /// for 64 hits). Taller leaves (level 6's, about 23 rows) were left to
 /// store as they went while the batch held 64 hits: a leaf of theirs
 /// computes about 200, so it overflowed every few columns and level 6
-/// read +2–5%. With room for 512, a whole leaf's chains overlap before
-/// its first store: table1 level 6 0.947–0.965, 1920×1080 0.966–0.977,
+/// read +2–5% (sessions 6 and 11). With room for 512, a whole leaf's
+/// chains overlap before its first store: table1 level 6 0.947–0.965,
+/// 1920×1080 0.966–0.977,
 /// level 10 with level of detail 0.964–0.965 (`bench --trial-pairs`,
 /// session 14; 256 read 1.008 against 512 at level 6, 2048 even).
 ///
