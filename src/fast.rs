@@ -259,9 +259,9 @@ struct BandPixels<'a, L: RunTests> {
 /// computes about 200, so it overflowed every few columns and level 6
 /// read +2–5% (sessions 6 and 11). With room for 512, a whole leaf's
 /// chains overlap before its first store: table1 level 6 0.947–0.965,
-/// 1920×1080 0.966–0.977,
-/// level 10 with level of detail 0.964–0.965 (`bench --trial-pairs`,
-/// session 14; 256 read 1.008 against 512 at level 6, 2048 even).
+/// 1920×1080 0.966–0.977, level 10 with level of detail 0.964–0.965
+/// (`bench --trial-pairs`, session 14; 256 read 1.008 against 512 at
+/// level 6, 2048 even).
 ///
 /// Not used for a [`render_leaf_group`]'s leaves, which may meet one pixel
 /// between them: batched at the group's end, level 10 read 1.006 (1.034
@@ -1538,11 +1538,17 @@ impl LeafLanes {
         let g = &self.geo;
         let (cos_g, sin_g) = lane_run(column, j);
         let bits = open & px.tests.near_rows(g.a, g.b, g.d2, g.r2, cos_g, sin_g);
-        self.render_rows::<L, BATCHED>(px, cl, j, bits, column, stats);
+        if BATCHED && px.batch.len + ROW_LANES > BATCH {
+            // Room for a whole run, each lane written (`render_rows`): at
+            // most two quads, as the first takes four rows.
+            self.store_batch(px, stats);
+        }
+        self.render_rows::<L, BATCHED>(px, cl, j, bits.into(), column, stats);
     }
 
-    /// Seed steps 5–7 for the candidate rows `bits` of the run from row
-    /// `j` of band column `cl`, whose ray directions are `column`
+    /// Seed steps 5–7 for the candidate rows `bits` (bit k: row `j + k`;
+    /// a run's, or a chunk's of [`Self::batch_candidates`]) of band column
+    /// `cl`, whose ray directions are `column`
     /// ([`Projection::column_lanes`]): four rows from the first candidate
     /// left through [`RunTests::hit_quad`] when they hold two or more (four
     /// rows at once; the hit's arithmetic is one long dependent chain, so a
@@ -1551,31 +1557,27 @@ impl LeafLanes {
     /// pixel. A quad starts at its first candidate rather than at a fixed
     /// half of the run, so that a few candidate rows take one quad wherever
     /// they fall (table1 level 8: 24% fewer lone rows, 6% fewer quads).
-    /// Its rows past the run read the column's next directions, or its
-    /// padding (a candidate is a real row, so the quad's last is at most
-    /// three past the last real row, inside the `ROW_LANES` rows of
+    /// Its rows past the candidates read the column's next directions, or
+    /// its padding (a candidate is a real row, so the quad's last is at
+    /// most three past the last real row, inside the `ROW_LANES` rows of
     /// padding); their lanes are not candidates and are dropped. Table1,
     /// level 1 (one hit a pixel): the hit arithmetic was 39% of the time in
-    /// pairs.
+    /// pairs. Batched, the caller has made room in the batch for every
+    /// lane written.
     #[inline(always)]
     fn render_rows<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
         j: usize,
-        bits: u32,
+        bits: u64,
         (cos_col, sin_col): (&[f64], &[f64]),
         stats: &mut RenderStats,
     ) {
-        if BATCHED && px.batch.len + ROW_LANES > BATCH {
-            // Room for a whole run, each lane written (below): at most
-            // two quads, as the first takes four rows.
-            self.store_batch(px, stats);
-        }
         let mut rest = bits;
         while rest != 0 {
             let k0 = rest.trailing_zeros() as usize;
-            let four = (rest >> k0) & 0xF;
+            let four = ((rest >> k0) & 0xF) as u32;
             rest &= !(0xF << k0);
             let j0 = j + k0;
             if four == 1 {
@@ -1611,12 +1613,8 @@ impl LeafLanes {
     }
 
     /// Seed steps 5–6 for the candidate rows `candidates` (bit k: row
-    /// `j0 + k`) of band column `cl`, whose ray directions are `column`,
-    /// into the batch ([`HitBatch`]): as [`Self::render_rows`] does for a
-    /// run, a quad from each candidate left with another among its next
-    /// three rows, a lone candidate by the scalar form. A quad's rows past
-    /// the candidates read the column's next directions or its padding,
-    /// and are not candidates.
+    /// `j0 + k`) of band column `cl`, a chunk of up to [`CHUNK_RUNS`] runs,
+    /// into the batch ([`HitBatch`]) by [`Self::render_rows`].
     #[inline(always)]
     fn batch_candidates<L: RunTests>(
         &self,
@@ -1624,7 +1622,7 @@ impl LeafLanes {
         cl: usize,
         j0: usize,
         candidates: u64,
-        (cos_col, sin_col): (&[f64], &[f64]),
+        column: (&[f64], &[f64]),
         stats: &mut RenderStats,
     ) {
         // Room for every lane the chunk can write: its quads take
@@ -1632,32 +1630,7 @@ impl LeafLanes {
         if px.batch.len + CHUNK_RUNS * ROW_LANES + 1 > BATCH {
             self.store_batch(px, stats);
         }
-        let mut rest = candidates;
-        while rest != 0 {
-            let k0 = rest.trailing_zeros() as usize;
-            let four = ((rest >> k0) & 0xF) as u32;
-            rest &= !(0xF << k0);
-            let j = j0 + k0;
-            if four == 1 {
-                if let Some(hit) = lanes::hit_row(&self.geo, cos_col[j], sin_col[j]) {
-                    px.batch.write(cl, j, hit);
-                    px.batch.len += 1;
-                }
-                continue;
-            }
-            let quad = px.tests.hit_quad(
-                &self.geo,
-                cos_col[j..j + 4].try_into().unwrap(),
-                sin_col[j..j + 4].try_into().unwrap(),
-            );
-            // Every lane written, the length advanced by the valid ones.
-            let valid = four & quad.valid;
-            for k in 0..4 {
-                let hit = (quad.entry[k], quad.transmittance[k], quad.cos_sun[k]);
-                px.batch.write(cl, j + k, hit);
-                px.batch.len += (valid >> k & 1) as usize;
-            }
-        }
+        self.render_rows::<L, true>(px, cl, j0, candidates, column, stats);
     }
 
     /// Stores the hit `(entry, T', sun cosine)` of row `row` of band
