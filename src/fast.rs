@@ -1078,10 +1078,11 @@ struct Band<'a> {
 impl Band<'_> {
     /// The band rectangle (band columns, rows) of a subtree of bound `s`,
     /// entry bound `key` and screen rectangle `rect` with an open pixel in
-    /// it; `None` when it is off the band or every pixel it can reach is
-    /// saturated in front of it (culled). A node (`leaf` false) one run
-    /// tall is culled by each ray's own entry ([`Self::covers_open_ray`]),
-    /// anything else by `key` ([`covers_open_pixel`]).
+    /// it, from its first column with one; `None` when it is off the band
+    /// or every pixel it can reach is saturated in front of it (culled). A
+    /// node (`leaf` false) one run tall is culled by each ray's own entry
+    /// ([`Self::covers_open_ray`]), anything else by `key`
+    /// ([`covers_open_pixel`]).
     #[inline(always)]
     fn open_in_rect<L: RunTests>(
         &self,
@@ -1106,18 +1107,20 @@ impl Band<'_> {
         } else {
             covers_open_pixel(px, cols, rows, key)
         };
-        if !open {
+        let Some(cols) = open else {
             stats.subtrees_culled += 1;
             return None;
-        }
+        };
         Some((cols, rows))
     }
 
-    /// Whether some ray of a subtree's bounding rectangle, band columns
-    /// `cl0..=cl1` and one run of rows from row `j` (`extra` rows below
-    /// it, fewer than [`ROW_LANES`]), can still change its pixel: it
-    /// meets the subtree's bound `s` and enters it no farther than the
-    /// pixel's saturation depth, beyond which nothing inside can matter.
+    /// The columns from the first of a subtree's bounding rectangle (band
+    /// columns `cl0..=cl1` and one run of rows from row `j`, `extra` rows
+    /// below it, fewer than [`ROW_LANES`]) with a ray that can still change
+    /// its pixel, to `cl1` (as [`covers_open_pixel`]); `None` when no ray
+    /// can. A ray can when it meets the subtree's bound `s` and enters it
+    /// no farther than the pixel's saturation depth, beyond which nothing
+    /// inside can matter.
     /// Per column: the run by `key` alone first (one compare, as
     /// [`covers_open_pixel`]), then its open rows by their ray's own entry
     /// ([`lanes::entry_open_rows`]) in the column's slice of the bound.
@@ -1144,7 +1147,7 @@ impl Band<'_> {
         extra: u32,
         s: &Sphere,
         key: f64,
-    ) -> bool {
+    ) -> Option<(usize, usize)> {
         let proj = &self.frame.scene.projection;
         let c = s.center;
         let r = ray_cull_radius(s);
@@ -1163,10 +1166,10 @@ impl Band<'_> {
             let ball = (slice.forward_coordinate(c), c.y, d * d, r * r);
             let (cos_g, sin_g) = proj.run_lanes(self.first + cl as u32, j);
             if open & px.tests.entry_open_rows(ball, run, cos_g, sin_g) != 0 {
-                return true;
+                return Some((cl, cl1));
             }
         }
-        false
+        None
     }
 
     /// The sphere leaf `s` of the band's cloud is rendered as (itself or
@@ -1673,52 +1676,64 @@ impl LeafLanes {
     }
 }
 
-/// Whether some pixel of the bounding rectangle (band columns `cl0..=cl1`,
-/// rows `j0..=j1`) of a subtree whose entry bound is `key` can still change:
-/// its saturation depth is not in front of `key`. Per column, aligned
-/// blocks of [`ROW_LANES`] rows: a block whose bound is in front of `key`
-/// is closed in one compare; otherwise its bound is refreshed from its rows
-/// (one run of compares) and, if still open, its rows in the rectangle are
-/// looked at.
+/// The columns of the bounding rectangle (band columns `cl0..=cl1`, rows
+/// `j0..=j1`) of a subtree whose entry bound is `key` from the first with
+/// a pixel that can still change (its saturation depth is not in front of
+/// `key`) to `cl1`; `None` when there is no such pixel. Column by column
+/// ([`column_open`]) from `cl0`, stopping at the first open one: the
+/// closed columns before it can take no hit from the subtree, so its
+/// renderer starts there (table1, against the whole rectangle: level 6
+/// 0.975, 1920×1080 0.988, level 10 with level of detail 0.979, level 8
+/// even, `bench --trial-pairs`, session 15, with the same for
+/// [`Band::covers_open_ray`]). The closed columns after the last open
+/// one are left to the renderer's own run tests: found by a second scan
+/// from `cl1` back, level 8 read 1.05, 1920×1080 1.02 and level 6 1.01.
 #[inline(always)]
 fn covers_open_pixel<L: RunTests>(
     px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),
     key: f64,
-) -> bool {
+) -> Option<(usize, usize)> {
+    let first = (cl0..cl1 + 1).find(|&cl| column_open(px, cl, rows, key))?;
+    Some((first, cl1))
+}
+
+/// Whether some pixel of band column `cl`, rows `j0..=j1`, is open for
+/// a subtree of entry bound `key` ([`covers_open_pixel`]'s test of one
+/// column): aligned blocks of [`ROW_LANES`] rows, a block whose bound is
+/// in front of `key` closed in one compare; otherwise its bound is
+/// refreshed from its rows (one run of compares) and, if still open, its
+/// rows in the rectangle are looked at.
+#[inline(always)]
+fn column_open<L: RunTests>(px: &mut BandPixels<L>, cl: usize, rows: (u32, u32), key: f64) -> bool {
     let (j0, j1) = (rows.0 as usize, rows.1 as usize);
-    // A rectangle at most one run tall: that run of each column, in one
-    // compare each (the block bounds would take two blocks a column as
-    // often as not).
+    // A rectangle at most one run tall: that run, in one compare (the
+    // block bounds would take two blocks a column as often as not).
     if j1 - j0 < ROW_LANES {
         let in_rect = (1u32 << (j1 - j0 + 1)) - 1;
-        return (cl0..cl1 + 1)
-            .any(|cl| px.tests.open_rows(key, px.saturation_run(cl, j0)) & in_rect != 0);
+        return px.tests.open_rows(key, px.saturation_run(cl, j0)) & in_rect != 0;
     }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
-    for cl in cl0..cl1 + 1 {
-        for b in b0..b1 + 1 {
-            let bound = &mut px.block_max[cl * px.blocks + b];
-            if key > *bound {
-                continue;
-            }
-            let at = cl * px.stride + b * ROW_LANES;
-            let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
-            let m = px.tests.run_max(run);
-            *bound = m;
-            if key > m {
-                continue;
-            }
-            // The block's rows inside the rectangle.
-            let row0 = b * ROW_LANES;
-            let lo = j0.saturating_sub(row0);
-            let hi = (j1 - row0).min(ROW_LANES - 1);
-            let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
-            let open = px.tests.open_rows(key, run) & in_rect != 0;
-            if open {
-                return true;
-            }
+    for b in b0..b1 + 1 {
+        let bound = &mut px.block_max[cl * px.blocks + b];
+        if key > *bound {
+            continue;
+        }
+        let at = cl * px.stride + b * ROW_LANES;
+        let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
+        let m = px.tests.run_max(run);
+        *bound = m;
+        if key > m {
+            continue;
+        }
+        // The block's rows inside the rectangle.
+        let row0 = b * ROW_LANES;
+        let lo = j0.saturating_sub(row0);
+        let hi = (j1 - row0).min(ROW_LANES - 1);
+        let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
+        if px.tests.open_rows(key, run) & in_rect != 0 {
+            return true;
         }
     }
     false
