@@ -636,6 +636,18 @@ impl BucketQueue {
         }
     }
 
+    /// The cloud and index of the node [`Self::pop`] would take next if
+    /// nothing were pushed before it, when it is in the cursor's bucket
+    /// (`None` otherwise: an empty bucket is not looked past).
+    #[inline(always)]
+    fn peek(&self) -> Option<(u32, u64)> {
+        let top = *self.head.get(self.cursor)?;
+        (top != 0).then(|| {
+            let node = &self.nodes[top as usize - 1];
+            (node.cloud_level >> 4, node.index)
+        })
+    }
+
     /// The node of least bucket, last pushed first, as (cloud, sphere,
     /// rectangle);
     /// `None` when empty (the cursor then rests on the last bucket that
@@ -910,6 +922,22 @@ fn render_band_body<L: RunTests>(
     let radius_of =
         |cloud: u32, level: u32| frame.clouds[cloud as usize].radius_by_level[level as usize];
     while let Some((cloud, s, rect)) = queue.pop(radius_of) {
+        // The kept child offsets of the node likely taken next, on their
+        // way into the cache while this one is rendered: read when that
+        // node is taken, they missed the cache (8 MiB of them, by parent
+        // index, while nodes come by depth), and their read was 3.5% of
+        // level 10's frame. Table1, `bench --trial-pairs`, session 15:
+        // level 10 0.98, level 8 0.987, level 6 and LOD even.
+        if let Some((next_cloud, next_index)) = queue.peek() {
+            if let Some(p) = frame.clouds[next_cloud as usize]
+                .generator
+                .kept_offsets_at(next_index)
+            {
+                // Sixty bytes: two lines at most.
+                prefetch(p);
+                prefetch(p.cast::<u8>().wrapping_add(59));
+            }
+        }
         // The queue's key (`BucketQueue` keeps nodes only).
         let key = entry_bound(&s);
         let ci = cloud as usize;
@@ -1043,8 +1071,10 @@ fn render_band_body<L: RunTests>(
     stats
 }
 
-/// Asks the cache for the line at `p`, without waiting for it. The flush
-/// reads each touched pixel's list once, from wherever its heap block is:
+/// Asks the cache for the line at `p`, without waiting for it: the next
+/// node's kept child offsets (see the descent loop), and lists in the
+/// flush. The flush reads each touched pixel's list once, from wherever
+/// its heap block is:
 /// at 1920×1080 a band's lists outgrow the L2 cache, and the first read
 /// of each list was 60% of the frame's simulated L2 read misses; the
 /// compositing loop's early exit mispredicts, so the out-of-order core
@@ -1785,7 +1815,11 @@ mod tests {
         for (n, &k) in keys.iter().enumerate() {
             q.push(k, 7, node(n as u64), ((0, 0), (0, 0)));
         }
+        // `peek` names the node `pop` takes next while it is in the
+        // cursor's bucket.
+        assert_eq!(q.peek(), Some((7, 3)));
         let mut taken = vec![take(&mut q).unwrap(), take(&mut q).unwrap()];
+        assert_eq!(q.peek(), None, "bucket 1 is empty");
         // The key below the range went to bucket 0 and came first; the
         // cursor is at bucket 1 now.
         assert_eq!(taken, [3, 5]);

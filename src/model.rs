@@ -219,6 +219,15 @@ impl CloudGenerator {
         g
     }
 
+    /// Where the kept offsets of the children of parent index `parent`
+    /// lie, if they are kept: for the renderer's prefetch of the node it
+    /// takes next (a pointer, never dereferenced there).
+    #[inline(always)]
+    pub fn kept_offsets_at(&self, parent: u64) -> Option<*const [glam::Vec3; 5]> {
+        let kept = self.offsets.as_deref()?;
+        kept.get(parent as usize).map(|o| o as *const _)
+    }
+
     /// Whether any of the tree's offsets are kept (see
     /// [`Self::with_offset_budget`]).
     pub fn caches_offsets(&self) -> bool {
@@ -464,7 +473,13 @@ mod tests {
             levels: 10,
             ..spec.clone()
         });
-        assert_eq!(deep.offsets.map(|o| o.len()), Some((5usize.pow(8) - 1) / 4));
+        let kept = (5usize.pow(8) - 1) / 4;
+        assert_eq!(deep.offsets.as_ref().map(|o| o.len()), Some(kept));
+        // The prefetch address is the kept entry's, and none past them.
+        let entry = |i: usize| deep.offsets.as_ref().map(|o| &o[i] as *const _);
+        assert_eq!(deep.kept_offsets_at(0), entry(0));
+        assert_eq!(deep.kept_offsets_at(kept as u64 - 1), entry(kept - 1));
+        assert_eq!(deep.kept_offsets_at(kept as u64), None);
         // A third of the budget (three clouds in a scene) keeps 7 levels.
         let shared = CloudGenerator::with_offset_budget(
             CloudSpec { levels: 10, ..spec },
