@@ -120,6 +120,16 @@ impl Default for FastOptions {
 /// 1 − π/4 of its runs.
 const EXACT_ROWS_ABOVE: u32 = 64;
 
+/// Hits a pixel's list has room for from the start ([`BandScratch`]).
+/// Grown from empty as hits came (4, then 8 …), each list sat wherever
+/// the allocator had room then; made at once in pixel order, neighbouring
+/// pixels' lists lie side by side. Table1, interleaved runs of two
+/// binaries (session 15): level 6 0.95–0.97, level 10 0.96–0.98,
+/// 1920×1080 0.98–0.99, level 8 even; 16 read level 6 1.015–1.026 and
+/// level 8 0.985 against 8. Peak memory: 4.6 MB a thread more at 800×600
+/// (level 10 52.8 → 58.2 MiB).
+const LIST_ROOM: usize = 8;
+
 /// Per-thread scratch, reused from band to band and frame to frame. Pixels
 /// are column-major within the band (`column * H + row`).
 #[derive(Default)]
@@ -178,7 +188,12 @@ impl BandScratch {
         let layout = BandLayout::new(columns, h);
         let (stride, n_pixels) = (layout.stride, layout.pixels);
         if self.hits.len() < n_pixels {
-            self.hits.resize_with(n_pixels, Vec::new);
+            // Every list made with room for `LIST_ROOM` hits, in pixel
+            // order, so that the allocator carves them one after another
+            // from fresh memory: a column's lists are neighbours, as a
+            // leaf's hits come down its columns.
+            self.hits
+                .resize_with(n_pixels, || Vec::with_capacity(LIST_ROOM));
         }
         if self.clean_stride != stride || self.saturation.len() < n_pixels {
             self.hits.iter_mut().for_each(Vec::clear);
