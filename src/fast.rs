@@ -1725,14 +1725,23 @@ impl LeafLanes {
 /// `j0..=j1`) of a subtree whose entry bound is `key` from the first with
 /// a pixel that can still change (its saturation depth is not in front of
 /// `key`) to `cl1`; `None` when there is no such pixel. Column by column
-/// ([`column_open`]) from `cl0`, stopping at the first open one: the
-/// closed columns before it can take no hit from the subtree, so its
-/// renderer starts there (table1, against the whole rectangle: level 6
-/// 0.975, 1920×1080 0.988, level 10 with level of detail 0.979, level 8
-/// even, `bench --trial-pairs`, session 15, with the same for
-/// [`Band::covers_open_ray`]). The closed columns after the last open
-/// one are left to the renderer's own run tests: found by a second scan
-/// from `cl1` back, level 8 read 1.05, 1920×1080 1.02 and level 6 1.01.
+/// from `cl0`, stopping at the first open one: the closed columns before
+/// it can take no hit from the subtree, so its renderer starts there
+/// (table1, against the whole rectangle: level 6 0.975, 1920×1080 0.988,
+/// level 10 with level of detail 0.979, level 8 even, `bench
+/// --trial-pairs`, session 15, with the same for
+/// [`Band::covers_open_ray`]; interleaved against session 14's binary,
+/// level 6 0.97–0.98, 1920×1080 0.97, level 8 even). The closed columns
+/// after the last open one are left to the renderer's own run tests:
+/// found by a second scan from `cl1` back, level 8 read 1.05, 1920×1080
+/// 1.02 and level 6 1.01. The loops stay written out: the scan as a
+/// `find` over a per-column function read level 8 1.06–1.07 and
+/// 1920×1080 1.05 (interleaved).
+///
+/// Per column, aligned blocks of [`ROW_LANES`] rows: a block whose bound
+/// is in front of `key` is closed in one compare; otherwise its bound is
+/// refreshed from its rows (one run of compares) and, if still open, its
+/// rows in the rectangle are looked at.
 #[inline(always)]
 fn covers_open_pixel<L: RunTests>(
     px: &mut BandPixels<L>,
@@ -1740,48 +1749,44 @@ fn covers_open_pixel<L: RunTests>(
     rows: (u32, u32),
     key: f64,
 ) -> Option<(usize, usize)> {
-    let first = (cl0..cl1 + 1).find(|&cl| column_open(px, cl, rows, key))?;
-    Some((first, cl1))
-}
-
-/// Whether some pixel of band column `cl`, rows `j0..=j1`, is open for
-/// a subtree of entry bound `key` ([`covers_open_pixel`]'s test of one
-/// column): aligned blocks of [`ROW_LANES`] rows, a block whose bound is
-/// in front of `key` closed in one compare; otherwise its bound is
-/// refreshed from its rows (one run of compares) and, if still open, its
-/// rows in the rectangle are looked at.
-#[inline(always)]
-fn column_open<L: RunTests>(px: &mut BandPixels<L>, cl: usize, rows: (u32, u32), key: f64) -> bool {
     let (j0, j1) = (rows.0 as usize, rows.1 as usize);
-    // A rectangle at most one run tall: that run, in one compare (the
-    // block bounds would take two blocks a column as often as not).
+    // A rectangle at most one run tall: that run of each column, in one
+    // compare each (the block bounds would take two blocks a column as
+    // often as not).
     if j1 - j0 < ROW_LANES {
         let in_rect = (1u32 << (j1 - j0 + 1)) - 1;
-        return px.tests.open_rows(key, px.saturation_run(cl, j0)) & in_rect != 0;
+        for cl in cl0..cl1 + 1 {
+            if px.tests.open_rows(key, px.saturation_run(cl, j0)) & in_rect != 0 {
+                return Some((cl, cl1));
+            }
+        }
+        return None;
     }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
-    for b in b0..b1 + 1 {
-        let bound = &mut px.block_max[cl * px.blocks + b];
-        if key > *bound {
-            continue;
-        }
-        let at = cl * px.stride + b * ROW_LANES;
-        let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
-        let m = px.tests.run_max(run);
-        *bound = m;
-        if key > m {
-            continue;
-        }
-        // The block's rows inside the rectangle.
-        let row0 = b * ROW_LANES;
-        let lo = j0.saturating_sub(row0);
-        let hi = (j1 - row0).min(ROW_LANES - 1);
-        let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
-        if px.tests.open_rows(key, run) & in_rect != 0 {
-            return true;
+    for cl in cl0..cl1 + 1 {
+        for b in b0..b1 + 1 {
+            let bound = &mut px.block_max[cl * px.blocks + b];
+            if key > *bound {
+                continue;
+            }
+            let at = cl * px.stride + b * ROW_LANES;
+            let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
+            let m = px.tests.run_max(run);
+            *bound = m;
+            if key > m {
+                continue;
+            }
+            // The block's rows inside the rectangle.
+            let row0 = b * ROW_LANES;
+            let lo = j0.saturating_sub(row0);
+            let hi = (j1 - row0).min(ROW_LANES - 1);
+            let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
+            if px.tests.open_rows(key, run) & in_rect != 0 {
+                return Some((cl, cl1));
+            }
         }
     }
-    false
+    None
 }
 
 #[cfg(test)]
