@@ -1736,7 +1736,9 @@ impl LeafLanes {
 /// found by a second scan from `cl1` back, level 8 read 1.05, 1920×1080
 /// 1.02 and level 6 1.01. The loops stay written out: the scan as a
 /// `find` over a per-column function read level 8 1.06–1.07 and
-/// 1920×1080 1.05 (interleaved).
+/// 1920×1080 1.05 (interleaved). The pair carries `cl1` back although the
+/// caller has it: returning the first column alone read level 6 1.04–1.05
+/// (interleaved, two readings; level 10 even), a matter of code layout.
 ///
 /// Per column, aligned blocks of [`ROW_LANES`] rows: a block whose bound
 /// is in front of `key` is closed in one compare; otherwise its bound is
