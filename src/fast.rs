@@ -130,6 +130,10 @@ const EXACT_ROWS_ABOVE: u32 = 64;
 /// (level 10 52.8 → 58.2 MiB).
 const LIST_ROOM: usize = 8;
 
+/// Block bounds a column's cull scan compares with a key at once
+/// ([`covers_open_pixel`]).
+const BLOCK_CHUNK: usize = 4;
+
 /// Per-thread scratch, reused from band to band and frame to frame. Pixels
 /// are column-major within the band (`column * H + row`).
 #[derive(Default)]
@@ -211,8 +215,10 @@ impl BandScratch {
         self.touched.resize(columns * layout.words, 0);
         self.batch.resize(BATCH, PendingHit::default());
         self.block_max.clear();
+        // Room for a last chunk of `BLOCK_CHUNK` bounds read from any block
+        // of the last column (`covers_open_pixel`).
         self.block_max
-            .resize(columns * layout.blocks, f64::INFINITY);
+            .resize(columns * layout.blocks + BLOCK_CHUNK, f64::INFINITY);
         layout
     }
 }
@@ -1741,9 +1747,16 @@ impl LeafLanes {
 /// (interleaved, two readings; level 10 even), a matter of code layout.
 ///
 /// Per column, aligned blocks of [`ROW_LANES`] rows: a block whose bound
-/// is in front of `key` is closed in one compare; otherwise its bound is
+/// is in front of `key` is closed by one compare, made for
+/// [`BLOCK_CHUNK`] blocks at once (a level 6 rectangle spans three or
+/// four), so that a closed column costs one run of compares and one
+/// branch (table1, against a compare and a branch a block: level 6 0.993
+/// / 0.996 on one and two threads, 1920×1080 0.990, level 10 0.996,
+/// `bench --trial-pairs`, 200 pairs, session 17); otherwise its bound is
 /// refreshed from its rows (one run of compares) and, if still open, its
-/// rows in the rectangle are looked at.
+/// rows in the rectangle are looked at. A 2-D bound over 8 columns × 8
+/// rows, checked before the columns, lost (level 6 1.01–1.03: the scans'
+/// time is in open regions, where such a bound is open too).
 #[inline(always)]
 fn covers_open_pixel<L: RunTests>(
     px: &mut BandPixels<L>,
@@ -1766,26 +1779,39 @@ fn covers_open_pixel<L: RunTests>(
     }
     let (b0, b1) = (j0 / ROW_LANES, j1 / ROW_LANES);
     for cl in cl0..cl1 + 1 {
-        for b in b0..b1 + 1 {
-            let bound = &mut px.block_max[cl * px.blocks + b];
-            if key > *bound {
-                continue;
+        let col = cl * px.blocks;
+        let mut chunk = b0;
+        while chunk <= b1 {
+            // The chunk's blocks in the rectangle whose bound is not in
+            // front of `key`, in one run of compares.
+            let bounds: &[f64; BLOCK_CHUNK] = px.block_max[col + chunk..col + chunk + BLOCK_CHUNK]
+                .try_into()
+                .unwrap();
+            let mut maybe = 0u32;
+            for (k, bound) in bounds.iter().enumerate() {
+                maybe |= ((key <= *bound) as u32) << k;
             }
-            let at = cl * px.stride + b * ROW_LANES;
-            let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
-            let m = px.tests.run_max(run);
-            *bound = m;
-            if key > m {
-                continue;
+            maybe &= (1u32 << (b1 - chunk + 1).min(BLOCK_CHUNK)) - 1;
+            while maybe != 0 {
+                let b = chunk + maybe.trailing_zeros() as usize;
+                maybe &= maybe - 1;
+                let at = cl * px.stride + b * ROW_LANES;
+                let run: &[f64; ROW_LANES] = px.saturation[at..at + ROW_LANES].try_into().unwrap();
+                let m = px.tests.run_max(run);
+                px.block_max[col + b] = m;
+                if key > m {
+                    continue;
+                }
+                // The block's rows inside the rectangle.
+                let row0 = b * ROW_LANES;
+                let lo = j0.saturating_sub(row0);
+                let hi = (j1 - row0).min(ROW_LANES - 1);
+                let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
+                if px.tests.open_rows(key, run) & in_rect != 0 {
+                    return Some((cl, cl1));
+                }
             }
-            // The block's rows inside the rectangle.
-            let row0 = b * ROW_LANES;
-            let lo = j0.saturating_sub(row0);
-            let hi = (j1 - row0).min(ROW_LANES - 1);
-            let in_rect = (u32::MAX >> (31 - hi)) & !((1u32 << lo) - 1);
-            if px.tests.open_rows(key, run) & in_rect != 0 {
-                return Some((cl, cl1));
-            }
+            chunk += BLOCK_CHUNK;
         }
     }
     None
