@@ -131,7 +131,9 @@ const EXACT_ROWS_ABOVE: u32 = 64;
 const LIST_ROOM: usize = 8;
 
 /// Block bounds a column's cull scan compares with a key at once
-/// ([`covers_open_pixel`]).
+/// ([`covers_open_pixel`]): one AVX register. Eight read level 6 1.012 /
+/// 1.018 (two / one thread) and 1920×1080 1.019 against four (`bench
+/// --trial-pairs`, session 17).
 const BLOCK_CHUNK: usize = 4;
 
 /// Per-thread scratch, reused from band to band and frame to frame. Pixels
