@@ -2017,6 +2017,97 @@ mod tests {
     }
 
     /// Uniform numbers in [0, 1) from the test generator seeded `seed`.
+    /// The cull scan of a rectangle ([`covers_open_pixel`]) finds the
+    /// first column with a pixel in the rectangle that `key` does not
+    /// close (brute force over its pixels), from block bounds that are
+    /// stale but upper bounds, as the renderer keeps them; and leaves
+    /// every bound an upper bound of its block. Rectangles from one row to
+    /// the whole column, so that one run, one chunk of [`BLOCK_CHUNK`]
+    /// blocks and several chunks are all scanned, the last ones against
+    /// the bounds' spare slots after the last column.
+    #[test]
+    fn cull_scan_finds_the_first_open_column() {
+        let (columns, h) = (7usize, 75usize);
+        let mut next = unit_numbers(0xC0FFEE);
+        let mut scratch = BandScratch::default();
+        let layout = scratch.start_band(columns, h);
+        let mut batch = vec![PendingHit::default(); BATCH];
+        let mut px = BandPixels {
+            tests: BaselineTests,
+            hits: &mut scratch.hits[..layout.pixels],
+            saturation: &mut scratch.saturation[..layout.pixels],
+            product: &mut scratch.product[..layout.pixels],
+            block_max: &mut scratch.block_max,
+            blocks: layout.blocks,
+            touched: &mut scratch.touched,
+            stride: layout.stride,
+            words: layout.words,
+            cut_below: 0.2,
+            occlusion: true,
+            batch: HitBatch {
+                hits: &mut batch,
+                len: 0,
+            },
+        };
+        let mut chunked = 0;
+        for round in 0..3000 {
+            // Saturation depths: open pixels (+∞) and depths in 0..10,
+            // mostly closed at the keys below in the later rounds.
+            if round % 50 == 0 {
+                let open_share = [0.3, 0.05, 0.01][round / 50 % 3];
+                for cl in 0..columns {
+                    for j in 0..h {
+                        px.saturation[cl * layout.stride + j] = if next() < open_share {
+                            f64::INFINITY
+                        } else {
+                            10.0 * next()
+                        };
+                    }
+                }
+                // Bounds: the block's maximum, or a stale one above it.
+                for cl in 0..columns {
+                    for b in 0..layout.blocks {
+                        let at = cl * layout.stride + b * ROW_LANES;
+                        let rows = &px.saturation[at..at + ROW_LANES];
+                        let max = rows.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
+                        px.block_max[cl * layout.blocks + b] = match (next() * 3.0) as u32 {
+                            0 => max,
+                            1 => max + next(),
+                            _ => f64::INFINITY,
+                        };
+                    }
+                }
+            }
+            let cl0 = (next() * columns as f64) as usize;
+            let cl1 = cl0 + (next() * (columns - cl0) as f64) as usize;
+            let j0 = (next() * h as f64) as usize;
+            let tall = [1, 8, 30, h][(next() * 4.0) as usize];
+            let j1 = (j0 + (next() * tall as f64) as usize).min(h - 1);
+            let key = 12.0 * next();
+            let expected = (cl0..cl1 + 1)
+                .find(|&cl| (j0..j1 + 1).any(|j| key <= px.saturation[cl * layout.stride + j]))
+                .map(|cl| (cl, cl1));
+            let got = covers_open_pixel(&mut px, (cl0, cl1), (j0 as u32, j1 as u32), key);
+            assert_eq!(
+                got, expected,
+                "round {round}: {cl0}..={cl1} x {j0}..={j1}, key {key}"
+            );
+            chunked += (j1 / ROW_LANES - j0 / ROW_LANES >= BLOCK_CHUNK) as u32;
+            for cl in 0..columns {
+                for b in 0..layout.blocks {
+                    let at = cl * layout.stride + b * ROW_LANES;
+                    let rows = &px.saturation[at..at + ROW_LANES];
+                    assert!(
+                        rows.iter()
+                            .all(|&x| x <= px.block_max[cl * layout.blocks + b]),
+                        "round {round}: block {b} of column {cl} under its rows"
+                    );
+                }
+            }
+        }
+        assert!(chunked > 100, "only {chunked} scans took several chunks");
+    }
+
     fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
         let mut bits = crate::test_rng::xorshift(seed);
         move || (bits() >> 11) as f64 / (1u64 << 53) as f64
