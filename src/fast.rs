@@ -2016,7 +2016,6 @@ mod tests {
         assert_eq!(left.product[4], 0.25, "a clean scratch is not reset");
     }
 
-    /// Uniform numbers in [0, 1) from the test generator seeded `seed`.
     /// The cull scan of a rectangle ([`covers_open_pixel`]) finds the
     /// first column with a pixel in the rectangle that `key` does not
     /// close (brute force over its pixels), from block bounds that are
@@ -2049,6 +2048,11 @@ mod tests {
                 len: 0,
             },
         };
+        // Block `b` of column `cl`: its rows' saturation depths.
+        let stride = layout.stride;
+        fn block_rows(saturation: &[f64], stride: usize, cl: usize, b: usize) -> &[f64] {
+            &saturation[cl * stride + b * ROW_LANES..][..ROW_LANES]
+        }
         let mut chunked = 0;
         for round in 0..3000 {
             // Saturation depths: open pixels (+∞) and depths in 0..10,
@@ -2067,9 +2071,9 @@ mod tests {
                 // Bounds: the block's maximum, or a stale one above it.
                 for cl in 0..columns {
                     for b in 0..layout.blocks {
-                        let at = cl * layout.stride + b * ROW_LANES;
-                        let rows = &px.saturation[at..at + ROW_LANES];
-                        let max = rows.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
+                        let max = block_rows(px.saturation, stride, cl, b)
+                            .iter()
+                            .fold(f64::NEG_INFINITY, |m, &x| m.max(x));
                         px.block_max[cl * layout.blocks + b] = match (next() * 3.0) as u32 {
                             0 => max,
                             1 => max + next(),
@@ -2095,10 +2099,9 @@ mod tests {
             chunked += (j1 / ROW_LANES - j0 / ROW_LANES >= BLOCK_CHUNK) as u32;
             for cl in 0..columns {
                 for b in 0..layout.blocks {
-                    let at = cl * layout.stride + b * ROW_LANES;
-                    let rows = &px.saturation[at..at + ROW_LANES];
                     assert!(
-                        rows.iter()
+                        block_rows(px.saturation, stride, cl, b)
+                            .iter()
                             .all(|&x| x <= px.block_max[cl * layout.blocks + b]),
                         "round {round}: block {b} of column {cl} under its rows"
                     );
@@ -2108,6 +2111,7 @@ mod tests {
         assert!(chunked > 100, "only {chunked} scans took several chunks");
     }
 
+    /// Uniform numbers in [0, 1) from the test generator seeded `seed`.
     fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
         let mut bits = crate::test_rng::xorshift(seed);
         move || (bits() >> 11) as f64 / (1u64 << 53) as f64
