@@ -1477,9 +1477,7 @@ fn render_leaf_group<L: RunTests>(
             let l = meets.trailing_zeros() as usize;
             meets &= meets - 1;
             let (leaf, c) = &mut group[l];
-            leaf.geo.d2 = d[l] * d[l];
-            leaf.geo.a = slice.forward_coordinate(*c);
-            leaf.geo.sun_a = sun_a;
+            leaf.enter_slice(slice, *c, d[l], sun_a);
             // Stored at once: the group's leaves may meet one pixel, and
             // each tests what those before it stored.
             leaf.render_run(px, cl, j, wanted, column, stats);
@@ -1549,10 +1547,18 @@ impl LeafLanes {
         if d.abs() >= self.geo.r {
             return false;
         }
+        self.enter_slice(slice, c, d, sun_a);
+        true
+    }
+
+    /// Sets the slice coordinates (seed step 4) of the sphere of centre
+    /// `c` for the slice of `slice`, which it meets at signed distance `d`
+    /// from its plane, and the slice's sun term `sun_a`.
+    #[inline(always)]
+    fn enter_slice(&mut self, slice: &ColumnSlice, c: glam::DVec3, d: f64, sun_a: f64) {
         self.geo.d2 = d * d;
         self.geo.a = slice.forward_coordinate(c);
         self.geo.sun_a = sun_a;
-        true
     }
 
     /// Seed steps 5–7 for the rows `wanted` of the run from row `j` of band
