@@ -6,7 +6,9 @@
 # host's drift cancels: A/A runs (nothing reading the switch) read
 # 0.996–1.004 at 200 pairs (±1% at 40), where interleaved runs of two
 # binaries (scripts/ab.sh) swing ±5%. Code layout is the same for both halves; a change that moves
-# code (inlining, register pressure) is still for scripts/ab.sh to judge.
+# code (inlining, register pressure) is still for scripts/ab.sh to judge, and
+# so is one that changes memory layout from frame to frame: alternating band
+# widths read 0.985 here and 0.993 as interleaved processes (session 18).
 #
 #   scripts/trial.sh BINARY [PAIRS] [SCENE...]
 #   scenes as scripts/ab.sh: l6_2t l8_2t l8_1t l10_2t lod_2t hd_2t (default: all), l6_1t hd_1t
