@@ -12,6 +12,7 @@
 use crate::composite::{chord, composite_sorted, hit_order, make_hit, FrameBuffer, Hit};
 use crate::cpu::Isa;
 use crate::model::Sphere;
+use crate::render::Workers;
 use crate::scene::{FrameSetup, RenderStats};
 
 /// Per-thread scratch of the classic tracer.
@@ -21,10 +22,16 @@ struct Scratch {
     hits: Vec<Hit>,
 }
 
-/// Renders one frame with the classic per-ray tracer on the current rayon
-/// pool into `fb` (reshaped to the image; every pixel overwritten). Rows
-/// are the parallel unit, pulled in order by one task per thread.
-pub fn render_into(frame: &FrameSetup, isa: Isa, fb: &mut FrameBuffer) -> RenderStats {
+/// Renders one frame with the classic per-ray tracer on the threads
+/// `workers` names into `fb` (reshaped to the image; every pixel
+/// overwritten). Rows are the parallel unit, pulled in order by one task
+/// per thread.
+pub fn render_into(
+    frame: &FrameSetup,
+    isa: Isa,
+    workers: Workers,
+    fb: &mut FrameBuffer,
+) -> RenderStats {
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
@@ -39,6 +46,7 @@ pub fn render_into(frame: &FrameSetup, isa: Isa, fb: &mut FrameBuffer) -> Render
         .collect();
     crate::render::pull_each(
         rows,
+        workers,
         Scratch::default,
         |scratch, (j, (rgba_row, depth_row))| {
             render_row(frame, isa, j as u32, scratch, rgba_row, depth_row)

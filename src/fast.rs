@@ -57,6 +57,7 @@ use crate::composite::{hit_order, sort_hits, FrameBuffer, Hit, PixelAccumulator}
 use crate::cpu::Isa;
 use crate::lanes::{self, BaselineTests, RunTests, SliceSphere};
 use crate::model::Sphere;
+use crate::render::Workers;
 use crate::scene::{FrameSetup, RenderStats};
 use std::cell::RefCell;
 use std::cmp::Reverse;
@@ -720,7 +721,8 @@ fn entry_bound(s: &Sphere) -> f64 {
     (s.center.length() - s.bound()).max(0.0)
 }
 
-/// Renders one frame with the fast algorithm on the current rayon pool into
+/// Renders one frame with the fast algorithm on the threads `workers`
+/// names into
 /// `fb`, which is reshaped to the image size; every pixel is overwritten,
 /// by the build of the hot loops `isa` allows ([`Isa`]).
 /// `schedule` carries band costs from the last frame (see
@@ -731,6 +733,7 @@ pub fn render_into(
     frame: &FrameSetup,
     opts: FastOptions,
     isa: Isa,
+    workers: Workers,
     fb: &mut FrameBuffer,
     schedule: &mut BandSchedule,
 ) -> RenderStats {
@@ -765,6 +768,7 @@ pub fn render_into(
     let costs: Vec<AtomicU64> = (0..bands).map(|_| AtomicU64::new(0)).collect();
     let stats = crate::render::pull_each(
         items,
+        workers,
         || (),
         |_, (b, mut target)| {
             // The band's columns, as `BandTarget::split` cut them.
@@ -809,13 +813,14 @@ impl BandSchedule {
     }
 }
 
-/// [`render_into`] a new frame buffer.
+/// [`render_into`] a new frame buffer, on the current rayon pool.
 pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStats) {
     let mut fb = FrameBuffer::new(0, 0);
     let stats = render_into(
         frame,
         opts,
         Isa::Detect,
+        Workers::Current,
         &mut fb,
         &mut BandSchedule::default(),
     );
@@ -2317,7 +2322,8 @@ mod tests {
             let frame = scene.frame(cfg.camera_pose(), 0.0);
             let (fast, stats) = render(&frame, FastOptions::default());
             let mut classic = FrameBuffer::new(0, 0);
-            let classic_stats = crate::classic::render_into(&frame, Isa::Detect, &mut classic);
+            let classic_stats =
+                crate::classic::render_into(&frame, Isa::Detect, Workers::Current, &mut classic);
             // Without occlusion every chord is computed and stored: exactly
             // the classic renderer's count.
             let all = FastOptions {
