@@ -27,7 +27,9 @@ pub enum RenderError {
 /// The caller renders as one of the threads rather than waiting for the
 /// pool: a thread blocked on a frame was woken 18–22 µs after the frame's
 /// last band, and the pool thread that started the frame 4–8 µs after
-/// the call (table1 level 6, two threads: 0.6% of a 4 ms frame). Clones
+/// the call. Table1 level 6 on two threads: the threads' band times over
+/// twice the caller's wall time went from 0.983 to 0.990 (BENCHMARKS.md,
+/// "Session 18"). Clones
 /// may render at the same time (the pipeline's render workers); one
 /// caller at a time takes part, and the others' frames run on the pool
 /// alone, so that no more than `threads` threads ever render.
