@@ -31,8 +31,9 @@
 //!
 //! **Granularity (frame vs band).** The unit that flows is a whole frame,
 //! chosen by measurement (BENCHMARKS.md, 800×600, level 8, 2 cores): the
-//! fast renderer already splits each frame into bands of columns on its
-//! rayon pool (with occlusion culling inside a band's front-to-back
+//! fast renderer already splits each frame into bands of columns on the
+//! render stage's thread and its rayon pool (with occlusion culling
+//! inside a band's front-to-back
 //! descent), and running this pipeline with no outputs sustains exactly
 //! the renderer's own rate (16.8 fps for a mean render of 59.6 ms), so
 //! there is no per-frame overhead for bands to amortise, while every sink

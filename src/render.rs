@@ -118,19 +118,14 @@ impl Renderer {
     /// fresh pages per frame; what a real-time loop does).
     pub fn render_into(&self, frame: &FrameSetup, fb: &mut FrameBuffer) -> RenderStats {
         let mut render = |workers: Workers| match self.algorithm {
-            Algorithm::Fast => match self.schedule.try_lock() {
-                Ok(mut schedule) => {
-                    crate::fast::render_into(frame, self.fast, self.isa, workers, fb, &mut schedule)
-                }
-                Err(_) => crate::fast::render_into(
-                    frame,
-                    self.fast,
-                    self.isa,
-                    workers,
-                    fb,
-                    &mut BandSchedule::default(),
-                ),
-            },
+            Algorithm::Fast => {
+                let (mut held, mut without) = (self.schedule.try_lock(), BandSchedule::default());
+                let schedule = match &mut held {
+                    Ok(schedule) => &mut **schedule,
+                    Err(_) => &mut without,
+                };
+                crate::fast::render_into(frame, self.fast, self.isa, workers, fb, schedule)
+            }
             Algorithm::Classic => crate::classic::render_into(frame, self.isa, workers, fb),
         };
         let Some(pool) = &self.pool else {
