@@ -265,7 +265,13 @@ impl CloudGenerator {
     /// branches as selects of an exact factor (`x / 1` and `x · 1` are `x`).
     /// Table1 level 10 exact generates the children of level-9 parents as it
     /// meets them (the kept offsets stop at level 8): 80 → 53 ns a call,
-    /// frames 0.95 (`bench --trial-pairs`, two threads).
+    /// frames 0.95 (`bench --trial-pairs`, two threads). The tip's length
+    /// from its closed form, not from its components (one square root and
+    /// one division a lane instead of two each): 41–43 → 34–35 ns a call
+    /// (AVX2), level 10 exact 0.982–0.985 by trial (session 20). It
+    /// differs from `normalize` by a few f64 ulp, which the f32 rounding
+    /// absorbs: none of 10.4 M offset components of table1's tree changed,
+    /// nor its level-10 image.
     #[inline(always)]
     pub fn child_offsets(&self, parent: u64, parent_level: u32, r: f64, t: f64) -> [DVec3; 5] {
         let set_hash = hash(self.spec.seed, parent, 0x5E7);
@@ -278,6 +284,9 @@ impl CloudGenerator {
         };
         let (hc, hs) = (self.horizon_cos, self.horizon_sin);
         let tj = self.tan_jitter;
+        let tj2 = tj * tj;
+        // 1/|tip| of a point on the disc's rim.
+        let rim_rl = 1.0 / (1.0 + tj2).sqrt();
         let down = self.down_scale;
         let first = parent * BRANCHING + 1;
         // Lanes: the five children, then three spare lanes (computed like
@@ -317,17 +326,24 @@ impl CloudGenerator {
         let mut oz = [0.0; 8];
         for j in 0..8 {
             // A random point of the unit disc (points of the square outside
-            // it are pulled onto its rim), scaled to tan(jitter); tj / 1 is
-            // tj exactly, the plain form's other branch.
+            // it are pulled onto its rim), scaled to tan(jitter): k = tj
+            // inside, tj / √m2 on the rim.
             let p = 2.0 * u0[j] - 1.0;
             let q = 2.0 * u21[j] - 1.0;
             let m2 = p * p + q * q;
-            let k = tj / if m2 > 1.0 { m2.sqrt() } else { 1.0 };
-            // The tip moved by it, normalised as glam's `normalize`.
+            let rim = m2 > 1.0;
+            // The tip d + k·(p·e1 + q·e2) has |tip|² = 1 + k²·m2, (d, e1,
+            // e2) being orthonormal: 1 + tj² on the rim, 1 + tj²·m2 inside
+            // (see `tip_scales`). One square root and one division a lane
+            // give both k and 1/|tip|.
+            let s = (if rim { m2 } else { 1.0 + tj2 * m2 }).sqrt();
+            let inv = 1.0 / s;
+            let k = if rim { tj * inv } else { tj };
+            let rl = if rim { rim_rl } else { inv };
+            // The tip moved by it, normalised.
             let x = dx[j] + (e1x[j] * p + e2x[j] * q) * k;
             let y = dy[j] + (e1y[j] * p + e2y[j] * q) * k;
             let z = dz[j] + (e1z[j] * p + e2z[j] * q) * k;
-            let rl = 1.0 / ((x * x) + (y * y) + (z * z)).sqrt();
             let (x, y, z) = (x * rl, y * rl, z * rl);
             // Downward components shortened; length (1 − s)·r·ρ.
             let y = y * if y < 0.0 { down } else { 1.0 };
@@ -540,6 +556,58 @@ mod tests {
         }
     }
 
+    /// A jitter tip's scale `k` (tan(jitter) inside the unit disc, pulled
+    /// onto its rim outside) and its `1/|d + k·(p·e1 + q·e2)|` for `m2 =
+    /// p² + q²`, by the closed form `|tip|² = 1 + k²·m2` and its operations
+    /// in [`CloudGenerator::child_offsets`].
+    fn tip_scales(tj: f64, m2: f64) -> (f64, f64) {
+        if m2 > 1.0 {
+            (tj * (1.0 / m2.sqrt()), 1.0 / (1.0 + tj * tj).sqrt())
+        } else {
+            (tj, 1.0 / (1.0 + tj * tj * m2).sqrt())
+        }
+    }
+
+    /// The closed form of the tip's length is the one `normalize` finds
+    /// (to a few ulp of f64), and the f32 offsets it gives are those of
+    /// the tip normalised: tips of random bases, jitters and disc points,
+    /// inside the disc and outside it.
+    #[test]
+    fn tip_scales_normalise_the_tip() {
+        let mut next = {
+            let mut state = 0x1234_5678u64;
+            move || {
+                state = hash(state, 1, 2);
+                unit(state, 0)
+            }
+        };
+        let mut f32_differ = 0;
+        for i in 0..200_000 {
+            let tj = (60.0 * next()).to_radians().tan();
+            let (p, q) = (2.0 * next() - 1.0, 2.0 * next() - 1.0);
+            // An orthonormal basis around a random direction.
+            let d = DVec3::new(next() - 0.5, next() - 0.5, next() - 0.5).normalize();
+            let e1 = d.any_orthonormal_vector();
+            let e2 = d.cross(e1);
+            let (k, rl) = tip_scales(tj, p * p + q * q);
+            let tip = d + (e1 * p + e2 * q) * k;
+            let (closed, normalised) = (tip * rl, tip.normalize());
+            assert!(
+                (closed - normalised).length() < 1e-15,
+                "{i}: {closed} {normalised}"
+            );
+            let len = 100.0 * (1.0 + next());
+            let (a, b) = ((closed * len).as_vec3(), (normalised * len).as_vec3());
+            for (x, y) in a.to_array().into_iter().zip(b.to_array()) {
+                let ulps = (x.to_bits() as i64 - y.to_bits() as i64).abs();
+                assert!(ulps <= 1, "{i}: {a} {b}");
+                f32_differ += (ulps != 0) as usize;
+            }
+        }
+        // The f64 difference crosses an f32 rounding boundary rarely.
+        assert!(f32_differ < 60, "{f32_differ} of 600000 f32 components");
+    }
+
     /// The offsets child by child, as SPEC section 3 reads: the reference
     /// the lane form of [`CloudGenerator::child_offsets`] must match.
     fn plain_child_offsets(
@@ -580,12 +648,10 @@ mod tests {
             let p = 2.0 * unit(h, 0) - 1.0;
             let q = 2.0 * unit(h, 21) - 1.0;
             let m2 = p * p + q * q;
-            let k = if m2 > 1.0 {
-                g.tan_jitter / m2.sqrt()
-            } else {
-                g.tan_jitter
-            };
-            let mut d = (dir + (e1 * p + e2 * q) * k).normalize();
+            // The tip's k and 1/|tip| by the closed form of `child_offsets`
+            // (`tip_scales` checks it against `normalize`).
+            let (k, rl) = tip_scales(g.tan_jitter, m2);
+            let mut d = (dir + (e1 * p + e2 * q) * k) * rl;
             if d.y < 0.0 {
                 d.y *= g.down_scale;
             }
