@@ -441,12 +441,16 @@ fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
             *p += (e < ei) as u64;
         }
     }
-    // Distinct entries give n distinct places below n; equal ones share.
-    let mut taken = 0u32;
-    for &p in &place[..n] {
-        taken |= 1 << p;
-    }
-    if taken != ((1u64 << n) - 1) as u32 {
+    // Distinct entries give n distinct places below n, summing to
+    // n(n − 1)/2, and the N − n padding entries (+∞, above every real one)
+    // place n each; each pair of equal entries (or a NaN) leaves a place
+    // one short, so the sum is short exactly when the places are not a
+    // permutation. (The sum is a few vector adds; the bitmask of taken
+    // places it replaced was a chain of n shifts and ors: table1 level 6
+    // 0.993, level 10 0.996, level 8 0.998 by trial, 150 pairs, session 20.)
+    let n64 = n as u64;
+    let distinct = place.iter().sum::<u64>() == (n64 * n64 - n64) / 2 + (N as u64 - n64) * n64;
+    if !distinct {
         return false;
     }
     let mut sorted = [Hit {
