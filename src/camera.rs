@@ -435,8 +435,25 @@ impl Projection {
     /// pixel centres between its tangent planes, with one shared reciprocal;
     /// otherwise [`Projection::columns_for_sphere`] and
     /// [`Projection::rows_for_sphere`], widened by a pixel.
+    ///
+    /// `round_instructions`: the caller's build has SSE4.1's `roundsd` (or
+    /// is not x86-64), so `floor` and `ceil` are one instruction each;
+    /// otherwise they are formed from truncations ([`ceil_small`]), which
+    /// beat the libm call that baseline x86-64 makes of them. Both give
+    /// the same integers. In the fast renderer's x86-64-v3 build, the
+    /// instructions made table1 level 10 exact 0.986 / 0.992, LOD 0.987,
+    /// level 8 0.993 and 1920×1080 0.993 (`bench --trial-pairs 150`,
+    /// session 20; level 6 even); written so, the four roundings become
+    /// two `vroundpd` (interleaved against the truncations, 9 rounds:
+    /// level 10 0.91–0.93, LOD 0.94–0.95, 1920×1080 0.94–0.97, on a
+    /// noisy host).
     #[inline(always)]
-    pub fn screen_rect(&self, c: DVec3, r: f64) -> Option<((u32, u32), (u32, u32))> {
+    pub fn screen_rect(
+        &self,
+        c: DVec3,
+        r: f64,
+        round_instructions: bool,
+    ) -> Option<((u32, u32), (u32, u32))> {
         // Pinhole rays all run towards +z: a sphere wholly behind the
         // image plane's parallel through the eye is never met.
         if self.kind == ProjectionKind::Pinhole && c.z <= -r {
@@ -465,10 +482,24 @@ impl Projection {
         // 9 rows, two runs of ROW_LANES instead of one. The bounds are
         // clamped to [−1, size] first, so that the integer conversions
         // below cannot overflow.
-        let i0 = ceil_small((col_lo - RECT_MARGIN).max(-1.0).min(k.w));
-        let i1 = floor_small((col_hi + RECT_MARGIN).max(-1.0).min(k.w));
-        let j0 = ceil_small((row_lo - RECT_MARGIN).max(-1.0).min(k.h));
-        let j1 = floor_small((row_hi + RECT_MARGIN).max(-1.0).min(k.h));
+        let ceil = |x: f64| {
+            if round_instructions {
+                x.ceil() as i32
+            } else {
+                ceil_small(x)
+            }
+        };
+        let floor = |x: f64| {
+            if round_instructions {
+                x.floor() as i32
+            } else {
+                floor_small(x)
+            }
+        };
+        let i0 = ceil((col_lo - RECT_MARGIN).max(-1.0).min(k.w));
+        let i1 = floor((col_hi + RECT_MARGIN).max(-1.0).min(k.w));
+        let j0 = ceil((row_lo - RECT_MARGIN).max(-1.0).min(k.h));
+        let j1 = floor((row_hi + RECT_MARGIN).max(-1.0).min(k.h));
         let (i0, i1) = (i0.max(0), i1.min(self.width as i32 - 1));
         let (j0, j1) = (j0.max(0), j1.min(self.height as i32 - 1));
         if i0 <= i1 && j0 <= j1 {
@@ -761,7 +792,9 @@ mod tests {
                 let r = rnd() * 12.0;
                 let rows = p.rows_for_sphere(c, r);
                 let cols = p.columns_for_sphere(c, r);
-                let rect = p.screen_rect(c, r);
+                let rect = p.screen_rect(c, r, false);
+                // The round instructions give the same rectangle.
+                assert_eq!(p.screen_rect(c, r, true), rect, "{kind:?} c={c} r={r}");
                 for i in 0..24 {
                     for j in 0..20 {
                         let d = p.ray_direction(i, j);
@@ -790,12 +823,22 @@ mod tests {
     #[test]
     fn sphere_behind_pinhole_has_no_rectangle() {
         let p = Projection::new(ProjectionKind::Pinhole, 24, 20, 80.0, None);
-        assert_eq!(p.screen_rect(DVec3::new(0.0, 0.0, -30.0), 10.0), None);
-        assert_eq!(p.screen_rect(DVec3::new(5.0, 1.0, -10.0), 10.0), None);
-        assert!(p.screen_rect(DVec3::new(0.0, 0.0, -9.0), 10.0).is_some());
+        assert_eq!(
+            p.screen_rect(DVec3::new(0.0, 0.0, -30.0), 10.0, false),
+            None
+        );
+        assert_eq!(
+            p.screen_rect(DVec3::new(5.0, 1.0, -10.0), 10.0, false),
+            None
+        );
+        assert!(p
+            .screen_rect(DVec3::new(0.0, 0.0, -9.0), 10.0, false)
+            .is_some());
         // An all-round angular camera does see behind the eye.
         let a = Projection::new(ProjectionKind::Angular, 48, 20, 360.0, None);
-        assert!(a.screen_rect(DVec3::new(0.0, 0.0, -30.0), 10.0).is_some());
+        assert!(a
+            .screen_rect(DVec3::new(0.0, 0.0, -30.0), 10.0, false)
+            .is_some());
     }
 
     /// The row range never misses a row whose ray meets the circle.

@@ -652,10 +652,12 @@ impl BucketQueue {
     }
 
     /// [`Self::push`] of `sphere` with its entry bound and its screen
-    /// rectangle in `proj`; a sphere off the image is not queued.
+    /// rectangle in `proj` (made by round instructions when the build has
+    /// them, [`RunTests::ROUND_INSTRUCTIONS`]); a sphere off the image is
+    /// not queued.
     #[inline(always)]
-    fn push_on_screen(&mut self, proj: &Projection, cloud: u32, sphere: Sphere) {
-        if let Some(rect) = proj.screen_rect(sphere.center, sphere.bound()) {
+    fn push_on_screen<L: RunTests>(&mut self, proj: &Projection, cloud: u32, sphere: Sphere) {
+        if let Some(rect) = proj.screen_rect(sphere.center, sphere.bound(), L::ROUND_INSTRUCTIONS) {
             self.push(entry_bound(&sphere), cloud, sphere, rect);
         }
     }
@@ -934,7 +936,7 @@ fn render_band_body<L: RunTests>(
     for (ci, cloud) in frame.clouds.iter().enumerate().rev() {
         stats.spheres_tested += 1;
         if band_meets(&edge0, &edge1, cloud.root.center, cloud.root.bound()) {
-            queue.push_on_screen(proj, ci as u32, cloud.root);
+            queue.push_on_screen::<L>(proj, ci as u32, cloud.root);
         }
     }
     // Leaves of more than this angular radius (3 px) are queued like
@@ -1000,7 +1002,7 @@ fn render_band_body<L: RunTests>(
                     // The rectangle now, while the five children's
                     // chains overlap, rather than on the critical path
                     // when the node is taken.
-                    queue.push_on_screen(proj, cloud, child);
+                    queue.push_on_screen::<L>(proj, cloud, child);
                 }
             }
         }
@@ -1021,7 +1023,8 @@ fn render_band_body<L: RunTests>(
         // Taller parents: each leaf on its own, nearest first.
         sort_leaves(leaves);
         for &(key, leaf) in leaves.iter() {
-            let Some(rect) = proj.screen_rect(leaf.center, leaf.bound()) else {
+            let Some(rect) = proj.screen_rect(leaf.center, leaf.bound(), L::ROUND_INSTRUCTIONS)
+            else {
                 continue;
             };
             let Some((cols, rows)) = band.open_in_rect(&mut px, &mut stats, &leaf, key, rect, true)

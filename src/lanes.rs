@@ -81,6 +81,11 @@ pub fn entry_open_rows(
 /// give the same masks and maxima bit for bit (tested), so the image does
 /// not depend on which ran.
 pub trait RunTests: Copy {
+    /// Whether the build these tests belong to has `floor` and `ceil` as
+    /// single instructions (SSE4.1's `roundsd`, which AVX implies; or a
+    /// target other than x86-64), rather than as a libm call
+    /// ([`crate::camera::Projection::screen_rect`]).
+    const ROUND_INSTRUCTIONS: bool;
     /// [`open_rows`].
     fn open_rows(self, key: f64, saturation: &Run) -> u32;
     /// [`run_max`].
@@ -122,6 +127,8 @@ pub struct HitQuad {
 pub struct BaselineTests;
 
 impl RunTests for BaselineTests {
+    const ROUND_INSTRUCTIONS: bool =
+        cfg!(any(not(target_arch = "x86_64"), target_feature = "sse4.1"));
     #[inline(always)]
     fn open_rows(self, key: f64, saturation: &Run) -> u32 {
         open_rows(key, saturation)
@@ -179,6 +186,7 @@ impl AvxTests {
 
 #[cfg(target_arch = "x86_64")]
 impl RunTests for AvxTests {
+    const ROUND_INSTRUCTIONS: bool = true;
     #[inline(always)]
     fn open_rows(self, key: f64, saturation: &Run) -> u32 {
         // SAFETY: an `AvxTests` exists only once `detect` found AVX on
