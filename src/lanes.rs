@@ -57,11 +57,20 @@ pub fn near_rows(a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> 
 
 /// Rows whose ray meets the ball of squared radius `r2` seen in the slice
 /// at forward `a`, up `b`, `d2` off the plane (as [`near_rows`]) and
-/// enters it no farther than the row's saturation depth: `a cos γ +
-/// b sin γ − √(r2 − h²) ≤ sat` with `h² = d2 + (a sin γ − b cos γ)²`, the
-/// near root of the ray–sphere quadratic for a unit direction. The rows a
-/// subtree inside the ball can still change (the caller widens the ball
-/// to cover rounding; see `fast::Band::covers_open_ray`).
+/// enters it no farther than the row's saturation depth: `p − √(r2 − h²)
+/// ≤ sat` with `p = a cos γ + b sin γ` and `h² = d2 + (a sin γ − b cos
+/// γ)²`, the near root of the ray–sphere quadratic for a unit direction.
+/// The rows a subtree inside the ball can still change (the caller widens
+/// the ball to cover rounding; see `fast::Band::covers_open_ray`).
+///
+/// Tested without the square root: for `h² < r2` the condition is `p −
+/// sat ≤ √(r2 − h²)`, i.e. `t² ≤ r2 − h²` with `t = max(p − sat, 0)`
+/// (true at once where the ray enters before `sat`, `t = 0`). Both forms
+/// round within a few ulp of `p`, far inside the caller's widening
+/// (10⁻⁶ of the radius), so either passes every row a subtree can
+/// change; the square root form's `vsqrtpd` made table1 level 10 exact
+/// 1.008–1.014× as long (`bench --trial-pairs`, 150–200 pairs, session
+/// 20; LOD and level 8 even).
 #[inline]
 pub fn entry_open_rows(
     ball: (f64, f64, f64, f64),
@@ -533,7 +542,7 @@ use run_tests;
 /// `(cg, sg)`; the mask of the lanes that meet the ball (`h2 < r2`) and
 /// enter it no farther than `sat`, compares false on NaN as the plain
 /// form's. Written once for both builds with the primitives (`splat`,
-/// `add`, `sub`, `mul`, `sqrt`, `gt`, `le`, `mask_and`) of the module that
+/// `add`, `sub`, `mul`, `max`, `gt`, `le`, `mask_and`) of the module that
 /// invokes it, as `hit_lanes!`.
 macro_rules! entry_lanes {
     ($ball:expr, $sat:expr, $cg:expr, $sg:expr) => {{
@@ -542,9 +551,11 @@ macro_rules! entry_lanes {
         let e = sub(mul(a, sg), mul(b, cg));
         let h2 = add(d2, mul(e, e));
         let p = add(mul(a, cg), mul(b, sg));
-        let entry = sub(p, sqrt(sub(r2, h2)));
+        // `p − √(r2 − h2) ≤ sat` squared (see `entry_open_rows`): an
+        // open pixel (sat +∞) gives t = 0, the padding (−∞) t = +∞.
+        let t = max(sub(p, sat), splat(0.0));
         // `r2 > h2` is `h2 < r2`: both false on NaN.
-        mask_and(gt(r2, h2), le(entry, sat))
+        mask_and(gt(r2, h2), le(mul(t, t), sub(r2, h2)))
     }};
 }
 use entry_lanes;
@@ -692,8 +703,11 @@ mod portable {
         for k in 0..cos_g.len() {
             let e = a * sin_g[k] - b * cos_g[k];
             let h2 = d2 + e * e;
-            let entry = (a * cos_g[k] + b * sin_g[k]) - (r2 - h2).sqrt();
-            bits |= ((h2 < r2 && entry <= saturation[k]) as u32) << k;
+            let ahead = (a * cos_g[k] + b * sin_g[k]) - saturation[k];
+            // `max(ahead, 0)` as the lanes' `max` (its second operand
+            // unless the first is greater).
+            let t = if ahead > 0.0 { ahead } else { 0.0 };
+            bits |= ((h2 < r2 && t * t <= r2 - h2) as u32) << k;
         }
         bits
     }
