@@ -102,6 +102,8 @@ pub struct Measurement {
     pub algorithm: &'static str,
     /// The build of the hot loops that ran: `x86-64-v3` or `baseline`.
     pub isa: &'static str,
+    /// The machine: CPU model and logical CPUs ([`crate::cpu::description`]).
+    pub cpu: String,
     /// Level-of-detail fraction, if on.
     pub lod_pixel_fraction: Option<f64>,
     /// Median wall time of the runs, ms.
@@ -248,6 +250,7 @@ fn measure(
         height: cfg.image.height,
         algorithm: case.algorithm.name(),
         isa: renderer.isa().build_name(),
+        cpu: crate::cpu::description(),
         lod_pixel_fraction: cfg.render.lod_pixel_fraction,
         median_ms: median(times.clone()),
         min_ms: times.iter().copied().fold(f64::INFINITY, f64::min),
@@ -323,7 +326,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if args.runs == 0 {
         bail!("--runs = 0: allowed 1 or more");
     }
-    println!("hot loops: {} build", args.isa.build_name());
+    println!(
+        "hot loops: {} build; cpu: {}",
+        args.isa.build_name(),
+        crate::cpu::description()
+    );
     let loaded = args.config.load()?;
     let base = loaded.config;
     let mut results = Vec::new();

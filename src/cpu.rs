@@ -24,6 +24,28 @@ pub fn has_x86_64_v3() -> bool {
     false
 }
 
+/// The CPU's model name as the kernel reports it (`model name` in
+/// `/proc/cpuinfo`, what `lscpu` prints), with the number of logical
+/// CPUs this process may run on; `unknown` where there is no such file.
+/// The bench prints it beside its table: its times, and its speed probe's
+/// quiet reading, belong to one kind of machine (BENCHMARKS.md "Session
+/// 20": the same binary ran half as fast on an AMD EPYC as on the Intel
+/// Xeon before it).
+pub fn description() -> String {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find_map(|l| l.strip_prefix("model name"))
+                .and_then(|rest| rest.split_once(':'))
+                .map(|(_, name)| name.trim().to_string())
+        })
+        .filter(|name| !name.is_empty())
+        .unwrap_or_else(|| "unknown".to_string());
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!("{model}, {cpus} logical CPU(s)")
+}
+
 /// Which build of the renderers' hot loops to run. Every choice renders the
 /// same image bit for bit; only the instructions differ.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]

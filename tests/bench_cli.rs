@@ -56,6 +56,7 @@ fn bench_prints_table_and_writes_json() {
         "peak_rss_mib",
         "speed_probe",
         "composite_share",
+        "cpu",
     ] {
         assert!(rows.iter().all(|r| r.get(key).is_some()), "missing {key}");
     }
@@ -64,6 +65,17 @@ fn bench_prints_table_and_writes_json() {
         .iter()
         .all(|r| r["speed_probe"].as_f64().unwrap() > 0.0));
     assert!(stdout.contains("host speed probe"), "{stdout}");
+    // The machine is named beside the table and in every row.
+    let cpu = cloudslice::cpu::description();
+    assert!(
+        stdout
+            .lines()
+            .next()
+            .unwrap()
+            .ends_with(&format!("cpu: {cpu}")),
+        "{stdout}"
+    );
+    assert!(rows.iter().all(|r| r["cpu"] == cpu.as_str()));
     // Compositing is a share of the render: some, not all.
     assert!(rows.iter().all(|r| {
         let share = r["composite_share"].as_f64().unwrap();
