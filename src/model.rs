@@ -574,13 +574,8 @@ mod tests {
     /// inside the disc and outside it.
     #[test]
     fn tip_scales_normalise_the_tip() {
-        let mut next = {
-            let mut state = 0x1234_5678u64;
-            move || {
-                state = hash(state, 1, 2);
-                unit(state, 0)
-            }
-        };
+        let mut bits = crate::test_rng::xorshift(0x1234_5678);
+        let mut next = move || (bits() >> 11) as f64 / (1u64 << 53) as f64;
         let mut f32_differ = 0;
         for i in 0..200_000 {
             let tj = (60.0 * next()).to_radians().tan();
