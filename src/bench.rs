@@ -104,6 +104,8 @@ pub struct Measurement {
     pub isa: &'static str,
     /// The machine: CPU model and logical CPUs ([`crate::cpu::description`]).
     pub cpu: String,
+    /// The CPU the binary was compiled for ([`crate::cpu::TARGET_CPU`]).
+    pub target_cpu: &'static str,
     /// Level-of-detail fraction, if on.
     pub lod_pixel_fraction: Option<f64>,
     /// Median wall time of the runs, ms.
@@ -251,6 +253,7 @@ fn measure(
         algorithm: case.algorithm.name(),
         isa: renderer.isa().build_name(),
         cpu: crate::cpu::description(),
+        target_cpu: crate::cpu::TARGET_CPU,
         lod_pixel_fraction: cfg.render.lod_pixel_fraction,
         median_ms: median(times.clone()),
         min_ms: times.iter().copied().fold(f64::INFINITY, f64::min),
@@ -327,8 +330,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         bail!("--runs = 0: allowed 1 or more");
     }
     println!(
-        "hot loops: {} build; cpu: {}",
+        "hot loops: {} build; compiled for target-cpu {}; cpu: {}",
         args.isa.build_name(),
+        crate::cpu::TARGET_CPU,
         crate::cpu::description()
     );
     let loaded = args.config.load()?;

@@ -24,6 +24,15 @@ pub fn has_x86_64_v3() -> bool {
     false
 }
 
+/// The `-C target-cpu` this crate was compiled for, as `build.rs` read it
+/// from cargo's flags: `native (znver3)` under the repository's
+/// `.cargo/config.toml` (what `native` meant on the building host),
+/// `default` when no target CPU was given (generic x86-64). The whole
+/// crate's code is compiled for it, the baseline build of the hot loops
+/// included; the x86-64-v3 build adds its features on top (BENCHMARKS.md
+/// "Session 21" for what the target CPU is worth).
+pub const TARGET_CPU: &str = env!("CLOUDSLICE_TARGET_CPU");
+
 /// The CPU's model name as the kernel reports it (`model name` in
 /// `/proc/cpuinfo`, what `lscpu` prints), with the number of logical
 /// CPUs this process may run on; `unknown` where there is no such file.
@@ -55,7 +64,8 @@ pub enum Isa {
     /// baseline.
     #[default]
     Detect,
-    /// The baseline build (x86-64: SSE2) on any CPU.
+    /// The baseline build (x86-64: SSE2 lane code) on any CPU, compiled
+    /// for [`TARGET_CPU`] like the rest of the crate.
     Baseline,
 }
 
@@ -73,6 +83,49 @@ impl Isa {
             "x86-64-v3"
         } else {
             "baseline"
+        }
+    }
+}
+
+/// `build.rs` itself, for its flag parser's tests.
+#[cfg(test)]
+#[path = "../build.rs"]
+#[allow(dead_code)]
+mod build_script;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The target CPU is read from cargo's flags in both spellings, the
+    /// last one winning as in rustc, and is absent when none is given.
+    #[test]
+    fn target_cpu_is_read_from_the_flags() {
+        let read = |flags: &[&str]| build_script::target_cpu(flags.iter().copied());
+        assert_eq!(read(&["-C", "target-cpu=native"]), Some("native".into()));
+        assert_eq!(read(&["-Ctarget-cpu=x86-64-v3"]), Some("x86-64-v3".into()));
+        assert_eq!(
+            read(&[
+                "-C",
+                "target-cpu=x86-64",
+                "-C",
+                "opt-level=3",
+                "-Ctarget-cpu=znver3"
+            ]),
+            Some("znver3".into())
+        );
+        assert_eq!(read(&["-C", "opt-level=3", "--cfg", "target-cpu=x"]), None);
+        assert_eq!(read(&[]), None);
+    }
+
+    /// A crate compiled for the host has the host's features everywhere,
+    /// not only in the x86-64-v3 build of the hot loops: the flags that
+    /// [`TARGET_CPU`] names were the ones applied.
+    #[test]
+    fn a_native_build_has_the_hosts_features() {
+        if TARGET_CPU.starts_with("native") {
+            assert_eq!(cfg!(target_feature = "avx2"), has_x86_64_v3());
+            assert_eq!(cfg!(target_feature = "fma"), has_x86_64_v3());
         }
     }
 }

@@ -57,6 +57,7 @@ fn bench_prints_table_and_writes_json() {
         "speed_probe",
         "composite_share",
         "cpu",
+        "target_cpu",
     ] {
         assert!(rows.iter().all(|r| r.get(key).is_some()), "missing {key}");
     }
@@ -76,6 +77,18 @@ fn bench_prints_table_and_writes_json() {
         "{stdout}"
     );
     assert!(rows.iter().all(|r| r["cpu"] == cpu.as_str()));
+    // And the CPU the binary was compiled for.
+    let target = cloudslice::cpu::TARGET_CPU;
+    assert!(!target.is_empty());
+    assert!(
+        stdout
+            .lines()
+            .next()
+            .unwrap()
+            .contains(&format!("compiled for target-cpu {target}; cpu: ")),
+        "{stdout}"
+    );
+    assert!(rows.iter().all(|r| r["target_cpu"] == target));
     // Compositing is a share of the render: some, not all.
     assert!(rows.iter().all(|r| {
         let share = r["composite_share"].as_f64().unwrap();
