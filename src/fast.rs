@@ -34,9 +34,9 @@
 //!    order changes which hits are computed, never the image); depth
 //!    first, nearest child first, computed 1.5× the hits (table1 level 8: 0.71 M against
 //!    0.46 M) and took 1.25× as long. Small leaves are not queued: a
-//!    node's leaf children under 3 px are rendered when it is taken,
+//!    node's leaf children under 2.5 px are rendered when it is taken,
 //!    nearest first (a few more hits, much less queue work: level 10 −22%
-//!    instructions; level 8's 3.5 px leaves are queued, 7% fewer hits and
+//!    instructions; level 8's ~3.5 px leaves are queued, 7% fewer hits and
 //!    5–8% faster); under a node one run of rows tall they
 //!    are rendered together over its rectangle, column by column, without
 //!    a rectangle and cull scan of their own (`render_leaf_group`; level
@@ -939,7 +939,7 @@ fn render_band_body<L: RunTests>(
             queue.push_on_screen::<L>(proj, ci as u32, cloud.root);
         }
     }
-    // Leaves of more than this angular radius (3 px) are queued like
+    // Leaves of more than this angular radius (2.5 px) are queued like
     // nodes: their order matters more than the queue's cost. Table1
     // (interleaved rounds, session 9): level 8's leaves (~3.5 px) queued
     // compute 7.4% fewer hits (508 → 471 k) and take 0.92 (two threads) /
@@ -947,8 +947,12 @@ fn render_band_body<L: RunTests>(
     // (the 4 px of sessions 3–8, chosen by instructions: level 8 +1.5%
     // then); queued from 2 px, 0.92–0.95 on one thread but 1.01–1.03 on
     // two; level 10's ~1.4 px leaves queued compute 7% fewer hits but
-    // take 1.2× as long.
-    let queued_leaf_angle = 3.0 * proj.pixel_angle();
+    // take 1.2× as long. From 2.5 px rather than 3 (the rest of level
+    // 8's leaves, the farther ones, queued too), on the AMD EPYC by
+    // trial (session 21, 100 and 150 pairs): level 8 0.979–0.987 (one
+    // thread) and 0.981–0.984 (two), level 10, LOD and 1920×1080 even;
+    // from 2 px against 2.5, even.
+    let queued_leaf_angle = 2.5 * proj.pixel_angle();
     let radius_of =
         |cloud: u32, level: u32| frame.clouds[cloud as usize].radius_by_level[level as usize];
     while let Some((cloud, s, rect)) = queue.pop(radius_of) {
