@@ -13,6 +13,7 @@ use crate::cpu::Isa;
 use crate::fast::FastOptions;
 use crate::render::Renderer;
 use crate::scene::{Algorithm, FrameSetup, RenderStats};
+use crate::stdout::ReportLines;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::time::Instant;
@@ -329,12 +330,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if args.runs == 0 {
         bail!("--runs = 0: allowed 1 or more");
     }
-    println!(
+    // The report on standard output; a reader that stops early does not
+    // stop the measurements or the JSON (`crate::stdout::ReportLines`).
+    let mut out = ReportLines::default();
+    out.line(format_args!(
         "hot loops: {} build; compiled for target-cpu {}; cpu: {}",
         args.isa.build_name(),
         crate::cpu::TARGET_CPU,
         crate::cpu::description()
-    );
+    ));
     let loaded = args.config.load()?;
     let base = loaded.config;
     let mut results = Vec::new();
@@ -363,11 +367,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                     }
                 }
             }
-            print_table1(&results);
+            print_table1(&results, &mut out);
         }
         Preset::Realtime => {
             results = realtime(&base, args)?;
-            print_realtime(&results);
+            print_realtime(&results, &mut out);
         }
     }
     if let Some(path) = &args.json {
@@ -375,7 +379,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         std::fs::write(path, text + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
-    Ok(())
+    Ok(out.finish()?)
 }
 
 /// The realtime preset's rows (issue 4's table).
@@ -512,11 +516,11 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
 }
 
 /// Prints the table1 preset in the shape of the seed's Table 1.
-fn print_table1(results: &[Measurement]) {
-    println!(
+fn print_table1(results: &[Measurement], out: &mut ReportLines) {
+    out.line(format_args!(
         "{:>5} {:>10} {:>3} {:>8} | {:>10} {:>10} {:>10} {:>8} | {:>10} {:>8} | {:>8} {:>12} {:>12} {:>8} | {:>5}",
         "level", "spheres", "thr", "algo", "median ms", "min ms", "max ms", "speed-up", "paper ms", "paper x", "hits/px", "hits", "tested", "peak MiB", "probe"
-    );
+    ));
     for m in results {
         let paper = PAPER_TABLE1.iter().find(|p| p.0 == m.level);
         let classic = results
@@ -534,7 +538,7 @@ fn print_table1(results: &[Measurement]) {
             Some(&(_, classic_ms, _)) => (format!("{classic_ms:.0}"), "1.0".to_string()),
             None => ("-".to_string(), "-".to_string()),
         };
-        println!(
+        out.line(format_args!(
             "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1} | {:>5.2}",
             m.level,
             5u64.pow(m.level),
@@ -551,32 +555,32 @@ fn print_table1(results: &[Measurement]) {
             m.spheres_tested,
             m.peak_rss_mib,
             m.speed_probe
-        );
+        ));
     }
-    print_probe_note(results);
+    print_probe_note(results, out);
 }
 
 /// Says what the clock probes read, and warns when they disagree: then the
 /// host changed speed between rows and their times do not compare.
-fn print_probe_note(results: &[Measurement]) {
+fn print_probe_note(results: &[Measurement], out: &mut ReportLines) {
     if results.is_empty() {
         return;
     }
     let probes = results.iter().map(|m| m.speed_probe);
     let lo = probes.clone().fold(f64::INFINITY, f64::min);
     let hi = probes.fold(0.0, f64::max);
-    println!("host speed probe: {lo:.2} to {hi:.2} G dependent additions/s before the rows (probe column)");
+    out.line(format_args!("host speed probe: {lo:.2} to {hi:.2} G dependent additions/s before the rows (probe column)"));
     if lo < 0.9 * hi {
-        println!(
+        out.line(format_args!(
             "warning: the host's speed changed by {:.0}% during the bench; compare rows only where the probes agree",
             100.0 * (1.0 - lo / hi)
-        );
+        ));
     }
 }
 
 /// Prints the realtime preset with must/aim beside each value.
-fn print_realtime(results: &[Measurement]) {
-    println!(
+fn print_realtime(results: &[Measurement], out: &mut ReportLines) {
+    out.line(format_args!(
         "{:<28} {:>3} {:>10} {:>8} {:>8} {:>6} | {:>8} {:>11} {:>11} {:>11} {:>8} | {:>9} {:>9} | {:>5}",
         "scene",
         "thr",
@@ -592,7 +596,7 @@ fn print_realtime(results: &[Measurement]) {
         "mean|dA|",
         "p99|dA|",
         "probe"
-    );
+    ));
     for m in results {
         let verdict = match (m.must_ms, m.aim_ms) {
             (Some(must), Some(aim)) if m.median_ms <= aim => {
@@ -608,7 +612,7 @@ fn print_realtime(results: &[Measurement]) {
             x.map(|v| format!("{v:.5}"))
                 .unwrap_or_else(|| "-".to_string())
         };
-        println!(
+        out.line(format_args!(
             "{:<28} {:>3} {:>10.2} {} | {:>8.2} {:>11} {:>11} {:>11} {:>8.1} | {:>9} {:>9} | {:>5.2}",
             format!("{} {}", m.name, m.algorithm),
             m.threads,
@@ -622,9 +626,9 @@ fn print_realtime(results: &[Measurement]) {
             err(m.mean_abs_delta_alpha),
             err(m.p99_abs_delta_alpha),
             m.speed_probe
-        );
+        ));
     }
-    print_probe_note(results);
+    print_probe_note(results, out);
     // Memory target and the fast ÷ classic ratio.
     if let Some(m) = results
         .iter()
@@ -637,10 +641,10 @@ fn print_realtime(results: &[Measurement]) {
         } else {
             "MISS"
         };
-        println!(
+        out.line(format_args!(
             "peak memory, level 10 exact, 2 threads: {:.1} MiB (must 256, aim 64) {v}",
             m.peak_rss_mib
-        );
+        ));
     }
     for threads in [1, 2] {
         let fast = results.iter().find(|m| {
@@ -662,7 +666,9 @@ fn print_realtime(results: &[Measurement]) {
             } else {
                 "MISS"
             };
-            println!("fast / classic, level 8, {threads} thread(s): {x:.1}x (must 10, aim 30) {v}");
+            out.line(format_args!(
+                "fast / classic, level 8, {threads} thread(s): {x:.1}x (must 10, aim 30) {v}"
+            ));
         }
     }
 }

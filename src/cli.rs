@@ -12,6 +12,7 @@ use crate::model::CloudGenerator;
 use crate::output::{self, FrameMeta};
 use crate::render::Renderer;
 use crate::scene::Algorithm;
+use crate::stdout::{ReportLines, StdoutError};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use glam::DVec3;
@@ -176,18 +177,33 @@ pub fn run(cli: Cli) -> Result<()> {
 }
 
 /// The process exit code for an error: 2 when a [`ConfigError`] is in its
-/// chain (a bad config or `--set`), 1 otherwise.
+/// chain (a bad config or `--set`), 0 when the error is only that standard
+/// output was closed by its reader (a [`StdoutError`] of a broken pipe:
+/// `cloudslice bench | head -1`; the command did its work), 1 otherwise.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
     if err.chain().any(|e| e.is::<ConfigError>()) {
         2
+    } else if stdout_closed(err) {
+        0
     } else {
         1
     }
 }
 
+/// Whether `err` is a [`StdoutError`] from a reader that went away (a
+/// broken pipe).
+fn stdout_closed(err: &anyhow::Error) -> bool {
+    err.chain()
+        .any(|e| matches!(e.downcast_ref::<StdoutError>(), Some(StdoutError(io)) if io.kind() == std::io::ErrorKind::BrokenPipe))
+}
+
 /// Prints `error: ...` and one `caused by: ...` line per source to stderr
-/// and returns the exit code ([`exit_code`]).
+/// and returns the exit code ([`exit_code`]); prints nothing for a closed
+/// standard output, whose reader has gone.
 pub fn report(err: &anyhow::Error) -> u8 {
+    if stdout_closed(err) {
+        return exit_code(err);
+    }
     let mut stderr = std::io::stderr().lock();
     let _ = writeln!(stderr, "error: {err}");
     for cause in err.chain().skip(1) {
@@ -429,7 +445,7 @@ pub fn scene(a: &SceneArgs) -> Result<()> {
     check_time(a.time)?;
     let loaded = a.config.load()?;
     let json = serde_json::to_string_pretty(&scene_json(&loaded, a.time))?;
-    let mut out = std::io::stdout().lock();
-    writeln!(out, "{json}").context("cannot write to stdout")?;
-    Ok(())
+    let mut out = ReportLines::default();
+    out.line(json);
+    Ok(out.finish()?)
 }

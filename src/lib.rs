@@ -26,6 +26,7 @@ pub mod path;
 pub mod pipeline;
 pub mod render;
 pub mod scene;
+pub mod stdout;
 pub mod timing;
 
 /// Helpers of the unit tests.

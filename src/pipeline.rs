@@ -153,6 +153,11 @@ pub enum PipelineError {
     /// The renderer could not start.
     #[error(transparent)]
     Render(#[from] RenderError),
+    /// The summary could not be written to standard output (after every
+    /// file of the run was). Not transparent: the [`crate::stdout::StdoutError`]
+    /// stays in the chain, where `cli::exit_code` looks for a broken pipe.
+    #[error("every file of the run is written, but not its summary")]
+    Stdout(#[from] crate::stdout::StdoutError),
     /// Writing a frame failed.
     #[error("frame {frame}")]
     Output {
@@ -831,14 +836,17 @@ pub fn run(
         interrupted || first.is_some(),
     );
     let timing_result = write_timing(&names, &log, &summary);
+    // The summary on standard output, whose reader may be gone
+    // (`crate::stdout::ReportLines`): the run's files are written by now.
+    let mut out = crate::stdout::ReportLines::default();
     if !quiet {
-        print!("{}", summary.text());
+        out.text(summary.text());
         if let Some(p) = &video_path {
             if video_error.is_none() && first.is_none() && p.exists() {
-                println!("video: {}", p.display());
+                out.line(format_args!("video: {}", p.display()));
             }
         }
-        println!("outputs in {}", names.dir.display());
+        out.line(format_args!("outputs in {}", names.dir.display()));
     }
     if let Some(e) = first {
         return Err(e);
@@ -854,6 +862,7 @@ pub fn run(
         return Err(e.into());
     }
     timing_result?;
+    out.finish()?;
     let video = video_path.filter(|p| p.exists());
     Ok(RunReport {
         summary,

@@ -205,3 +205,59 @@ fn bench_trial_pairs_print_a_ratio_per_fast_row() {
     }
     assert!(String::from_utf8_lossy(&out.stdout).contains("paper ms"));
 }
+
+/// The bench's arguments on a tiny scene, writing JSON to `json`.
+fn tiny_bench(json: &std::path::Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cloudslice"));
+    cmd.args(["bench", "configs/table1.yaml"])
+        .args(["--set", "image.width=32", "--set", "image.height=24"])
+        .args(["--levels", "2", "--threads", "1", "--runs", "1", "--json"])
+        .arg(json);
+    cmd
+}
+
+/// A reader that stops early (`cloudslice bench | head -1`) is no error:
+/// standard output closed before the first line, the bench still measures,
+/// writes its JSON and exits 0, with nothing on stderr but its progress
+/// (where `println!` panicked on the broken pipe).
+#[test]
+fn bench_with_stdout_closed_still_writes_json_and_exits_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    // A pipe whose reading end is closed before the bench starts: every
+    // write to it fails with EPIPE (Rust ignores SIGPIPE).
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = tiny_bench(&json).stdout(writer).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("error"),
+        "{stderr}"
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows.as_array().unwrap().len(), 2, "classic and fast");
+}
+
+/// Any other failure to write standard output (here a full device) is
+/// reported, with its cause, and fails the command; the JSON is written
+/// all the same.
+#[test]
+fn bench_reports_a_failing_stdout() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let out = tiny_bench(&json).stdout(full).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("error: cannot write to standard output")
+            && stderr.contains("caused by: No space left on device"),
+        "{stderr}"
+    );
+    assert!(json.exists());
+}

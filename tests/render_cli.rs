@@ -315,6 +315,35 @@ fn quiet_prints_nothing_and_png_sequence() {
     assert!(exr_files(&dir).is_empty());
 }
 
+/// A reader of the summary that is gone (`cloudslice render | head -1`,
+/// standard output closed before the run starts) is no error: every frame
+/// and the timing files are written, and the run exits 0 with nothing
+/// on stderr (where `println!` panicked on the broken pipe).
+#[test]
+fn render_with_stdout_closed_writes_everything_and_exits_quietly() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "");
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = Command::new(BIN)
+        .arg("render")
+        .arg(&cfg)
+        .args(["--frames", "1-3"])
+        .stdin(Stdio::null())
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let (_, err) = text(&o);
+    assert!(o.status.success(), "{:?}: {err}", o.status);
+    assert!(!err.contains("panicked") && !err.contains("error"), "{err}");
+    let dir = d.path().join("out");
+    assert_eq!(exr_files(&dir), names("small", 1..=3));
+    for n in names("small", 1..=3) {
+        assert!(is_complete_exr(&dir.join(&n)), "{n} is incomplete");
+    }
+    assert!(dir.join("timing.csv").exists());
+}
+
 #[test]
 fn pipeline_frames_match_single_frame_command() {
     // A static camera (no keyframes): frame n of the pipeline is
