@@ -39,8 +39,14 @@ pub const TARGET_CPU: &str = env!("CLOUDSLICE_TARGET_CPU");
 /// The bench prints it beside its table: its times, and its speed probe's
 /// quiet reading, belong to one kind of machine (BENCHMARKS.md "Session
 /// 20": the same binary ran half as fast on an AMD EPYC as on the Intel
-/// Xeon before it).
+/// Xeon before it). Read once per process: the bench asks for every row.
 pub fn description() -> String {
+    static DESCRIPTION: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    DESCRIPTION.get_or_init(read_description).clone()
+}
+
+/// [`description`], read from `/proc/cpuinfo` and the affinity mask.
+fn read_description() -> String {
     let model = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|info| {
