@@ -66,28 +66,17 @@ fn bench_prints_table_and_writes_json() {
         .iter()
         .all(|r| r["speed_probe"].as_f64().unwrap() > 0.0));
     assert!(stdout.contains("host speed probe"), "{stdout}");
-    // The machine is named beside the table and in every row.
+    // The machine, and the CPU the binary was compiled for, are named in
+    // the first line and in every row.
     let cpu = cloudslice::cpu::description();
+    let target = cloudslice::cpu::TARGET_CPU;
+    assert!(!target.is_empty());
+    let first = stdout.lines().next().unwrap();
     assert!(
-        stdout
-            .lines()
-            .next()
-            .unwrap()
-            .ends_with(&format!("cpu: {cpu}")),
+        first.ends_with(&format!("compiled for target-cpu {target}; cpu: {cpu}")),
         "{stdout}"
     );
     assert!(rows.iter().all(|r| r["cpu"] == cpu.as_str()));
-    // And the CPU the binary was compiled for.
-    let target = cloudslice::cpu::TARGET_CPU;
-    assert!(!target.is_empty());
-    assert!(
-        stdout
-            .lines()
-            .next()
-            .unwrap()
-            .contains(&format!("compiled for target-cpu {target}; cpu: ")),
-        "{stdout}"
-    );
     assert!(rows.iter().all(|r| r["target_cpu"] == target));
     // Compositing is a share of the render: some, not all.
     assert!(rows.iter().all(|r| {
