@@ -3,7 +3,9 @@
 # scene, counted by valgrind (cachegrind), which is repeatable on this
 # noisy host: (runs 3 − runs 1) / 2 of `bench --threads 1 --algorithms
 # fast`, so the warm-up's allocations and the scene's setup cancel out.
-# valgrind cannot run AVX-512; the binary uses at most AVX2.
+# valgrind cannot run AVX-512: on a host that has it, the default build
+# (`-C target-cpu=native`, .cargo/config.toml) may use it, so count a
+# binary built with RUSTFLAGS="-C target-cpu=x86-64-v3" there.
 #
 #   scripts/icount.sh BINARY [bench args...]
 #   e.g. scripts/icount.sh target/release/cloudslice --levels 8

@@ -129,9 +129,16 @@ mod tests {
     /// [`TARGET_CPU`] names were the ones applied.
     #[test]
     fn a_native_build_has_the_hosts_features() {
+        #[cfg(target_arch = "x86_64")]
         if TARGET_CPU.starts_with("native") {
-            assert_eq!(cfg!(target_feature = "avx2"), has_x86_64_v3());
-            assert_eq!(cfg!(target_feature = "fma"), has_x86_64_v3());
+            assert_eq!(
+                cfg!(target_feature = "avx2"),
+                std::is_x86_feature_detected!("avx2")
+            );
+            assert_eq!(
+                cfg!(target_feature = "fma"),
+                std::is_x86_feature_detected!("fma")
+            );
         }
     }
 }
