@@ -15,9 +15,7 @@
 //!    sphere's bounding rows), taken in runs of [`ROW_LANES`] rows whose
 //!    discriminant and occlusion tests are SIMD compares ([`lanes`]; for a
 //!    sphere one run tall the occlusion test comes before any of the
-//!    column's slice arithmetic, so a closed column costs one test, and
-//!    its open rows are then tested by each ray's own entry into it, so
-//!    that no hit is computed behind a saturated pixel); per
+//!    column's slice arithmetic, so a closed column costs one test); per
 //!    candidate row the chord by the stable seed eq. 5 (step 5) with the
 //!    direction tables of seed step 6, four rows at a time
 //!    ([`RunTests::hit_quad`]). The hit goes into the pixel's list (step 7,
@@ -1338,12 +1336,10 @@ fn render_leaf<L: RunTests>(
     // exact rows of its circle in each slice (seed step 4).
     let exact_rows = rect_rows.1 - rect_rows.0 > EXACT_ROWS_ABOVE;
     let one_run = rect_rows.1 - rect_rows.0 < ROW_LANES as u32;
-    // The sphere widened as for a ray's cull (`widened_radius`): a taller
-    // sphere's columns are culled by their own slice's entry bound into it
-    // (`column_entry_bound`), a one-run sphere's rows by each ray's own
-    // entry into it (`LeafLanes::render_entry_open_run`); neither without
-    // occlusion.
-    let widened_r2 = if px.occlusion {
+    // A taller sphere's columns are culled by their own slice's entry
+    // bound (`column_entry_bound`), with the radius widened as for a
+    // ray's cull (`widened_radius`); none without occlusion.
+    let widened_r2 = if px.occlusion && !one_run {
         let r = widened_radius(leaf.geo.r, c.length());
         r * r
     } else {
@@ -1367,11 +1363,7 @@ fn render_leaf<L: RunTests>(
                 continue;
             }
             let column = proj.column_lanes(first + cl as u32);
-            if px.occlusion {
-                leaf.render_entry_open_run(px, cl, j, open, widened_r2, column, stats);
-            } else {
-                leaf.render_open_run::<_, true>(px, cl, j, open, column, stats);
-            }
+            leaf.render_open_run::<_, true>(px, cl, j, open, column, stats);
             continue;
         }
         if !leaf.set_slice(slice, c, slice_sun(slice, sun)) {
@@ -1601,53 +1593,6 @@ impl LeafLanes {
     ) {
         let open = wanted & px.tests.open_rows(self.key, px.saturation_run(cl, j));
         self.render_open_run::<L, false>(px, cl, j, open, column, stats);
-    }
-
-    /// [`Self::render_open_run`] of a run's `open` rows (wanted, and
-    /// passing the occlusion test by the sphere's entry bound), with the
-    /// discriminant test replaced by each ray's own entry into the sphere
-    /// widened to `√widened_r2` ([`RunTests::entry_open_rows`]): a row whose
-    /// ray meets the sphere behind its pixel's saturation depth, whose hit
-    /// the store would drop, gets no hit computed. Conservative as the
-    /// nodes' per-ray cull is ([`ray_cull_radius`]: the widened entry lies
-    /// nearer than the computed hit's by far more than either's rounding;
-    /// tested with a leaf that is its own bound by
-    /// `ray_cull_passes_every_hit_of_a_leaf_inside`); rays through the
-    /// widening's shell alone are rejected by the hit's own test. Saturation
-    /// depths only fall, so testing before the batch is stored drops no
-    /// hit the store would keep. Level 8's one-run leaves computed 35 k of
-    /// their 466 k hits a frame behind a saturated pixel; this way, with
-    /// no square root (session 20's squared test; with one, session 8 had
-    /// lost 2–5%), table1 level 8 read 0.984 / 0.987 (one / two threads),
-    /// 1920×1080 0.993, and the old way against it 1.017 / 1.012, 1.005,
-    /// level 10 even, LOD 0.993 (`bench --trial-pairs`, 100 and 150 pairs,
-    /// session 21). Taller leaves' runs the same way: level 6 1.004, LOD
-    /// 1.008, 1920×1080 even; they keep the discriminant.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn render_entry_open_run<L: RunTests>(
-        &self,
-        px: &mut BandPixels<L>,
-        cl: usize,
-        j: usize,
-        open: u32,
-        widened_r2: f64,
-        column: (&[f64], &[f64]),
-        stats: &mut RenderStats,
-    ) {
-        let g = &self.geo;
-        let (cos_g, sin_g) = lane_run(column, j);
-        let bits = open
-            & px.tests.entry_open_rows(
-                (g.a, g.b, g.d2, widened_r2),
-                px.saturation_run(cl, j),
-                cos_g,
-                sin_g,
-            );
-        if px.batch.len + ROW_LANES > BATCH {
-            self.store_batch(px, stats);
-        }
-        self.render_rows::<L, true>(px, cl, j, bits.into(), column, stats);
     }
 
     /// Seed steps 5–7 for a run whose open rows (wanted, and passing the
@@ -2213,9 +2158,7 @@ mod tests {
     /// inside, met by rays through their rims, the saturation depth at the
     /// leaf's own computed entry (a hit there is stored). The cull must
     /// pass every such ray, and must close rays whose saturation depth is
-    /// in front of the bound (so the test can fail both ways). One case
-    /// in five the leaf is the bound itself, as for a one-run leaf's own
-    /// rows (`LeafLanes::render_entry_open_run`).
+    /// in front of the bound (so the test can fail both ways).
     #[test]
     fn ray_cull_passes_every_hit_of_a_leaf_inside() {
         use glam::DVec3;
@@ -2236,13 +2179,7 @@ mod tests {
             // direction `u`, or (every other case) where the bound's rim
             // as seen from the eye is (`u·c = −R`): there a ray grazes
             // both, and their entries agree but for rounding.
-            // One case in five: the leaf is the bound (its own widened ball).
-            let own = t % 5 == 4;
-            let r = if own {
-                big_r
-            } else {
-                big_r * (0.2 + 0.6 * unit())
-            };
+            let r = big_r * (0.2 + 0.6 * unit());
             let side = c
                 .cross(DVec3::new(unit() - 0.5, unit() - 0.5, 0.0))
                 .normalize();
@@ -2252,11 +2189,7 @@ mod tests {
             } else {
                 DVec3::new(unit() - 0.5, unit() - 0.5, unit() - 0.5).normalize()
             };
-            let leaf = if own {
-                c
-            } else {
-                c + u * (big_r - r) * if t % 4 == 3 { unit() } else { 1.0 }
-            };
+            let leaf = c + u * (big_r - r) * if t % 4 == 3 { unit() } else { 1.0 };
             // A ray through the leaf's rim, within 10⁻⁹ of it either side:
             // at the touching point, or elsewhere on it.
             let rim = if t % 2 == 0 {
