@@ -438,7 +438,7 @@ impl Projection {
     ///
     /// `round_instructions`: the caller's build has SSE4.1's `roundsd` (or
     /// is not x86-64), so `floor` and `ceil` are one instruction each;
-    /// otherwise they are formed from truncations ([`ceil_small`]), which
+    /// otherwise they are formed from truncations (`ceil_small`), which
     /// beat the libm call that baseline x86-64 makes of them. Both give
     /// the same integers. In the fast renderer's x86-64-v3 build, the
     /// instructions made table1 level 10 exact 0.986 / 0.992, LOD 0.987,

@@ -147,7 +147,7 @@ impl Renderer {
     }
 }
 
-/// The threads that render a frame's units ([`pull_each`]).
+/// The threads that render a frame's units (`pull_each`).
 #[derive(Clone, Copy)]
 pub enum Workers<'a> {
     /// The calling thread alone.
