@@ -753,8 +753,7 @@ mod tests {
     /// `add` gives hit by hit, with the depth, colour, opacity and count.
     #[test]
     fn saturated_list_composites_as_hit_by_hit() {
-        let mut next = crate::test_rng::xorshift(0x2545_f491_4f6c_dd1d);
-        let mut unit = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut unit = crate::test_rng::unit_numbers(0x2545_f491_4f6c_dd1d);
         let shading = Shading::default();
         let min_t = 0.2;
         let mut checked = 0;
@@ -804,8 +803,7 @@ mod tests {
     /// nearer, the quotient itself.
     #[test]
     fn far_entry_agrees_with_the_stable_quotient() {
-        let mut next = crate::test_rng::xorshift(0x853c_49e6_748f_ea9b);
-        let mut unit = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut unit = crate::test_rng::unit_numbers(0x853c_49e6_748f_ea9b);
         let mut far = 0;
         for _ in 0..20_000 {
             let r = 0.1 + 100.0 * unit();

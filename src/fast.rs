@@ -2045,7 +2045,7 @@ mod tests {
     #[test]
     fn cull_scan_finds_the_first_open_column() {
         let (columns, h) = (7usize, 75usize);
-        let mut next = unit_numbers(0xC0FFEE);
+        let mut next = crate::test_rng::unit_numbers(0xC0FFEE);
         let mut scratch = BandScratch::default();
         let layout = scratch.start_band(columns, h);
         let mut batch = vec![PendingHit::default(); BATCH];
@@ -2129,12 +2129,6 @@ mod tests {
         assert!(chunked > 100, "only {chunked} scans took several chunks");
     }
 
-    /// Uniform numbers in [0, 1) from the test generator seeded `seed`.
-    fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
-        let mut bits = crate::test_rng::xorshift(seed);
-        move || (bits() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
     /// The hit arithmetic's inputs for the sphere of centre `c` and radius
     /// `r` in a slice where its coordinates are `(a, b, d²)` (no sun).
     fn slice_sphere((a, b, d2): (f64, f64, f64), c: glam::DVec3, r: f64) -> lanes::SliceSphere {
@@ -2162,7 +2156,7 @@ mod tests {
     #[test]
     fn ray_cull_passes_every_hit_of_a_leaf_inside() {
         use glam::DVec3;
-        let mut unit = unit_numbers(0x9E37_79B9_7F4A_7C15);
+        let mut unit = crate::test_rng::unit_numbers(0x9E37_79B9_7F4A_7C15);
         let (mut hits, mut closed) = (0, 0);
         for t in 0..200_000 {
             // A bound far or near, large or tiny.
@@ -2238,7 +2232,7 @@ mod tests {
     #[test]
     fn column_bound_passes_every_hit_of_its_slice() {
         use glam::DVec3;
-        let mut unit = unit_numbers(0x2545_F491_4F6C_DD1D);
+        let mut unit = crate::test_rng::unit_numbers(0x2545_F491_4F6C_DD1D);
         let (mut hits, mut later) = (0, 0);
         for t in 0..200_000 {
             let dist = 10f64.powf(1.0 + 4.0 * unit());

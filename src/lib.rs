@@ -42,4 +42,11 @@ mod test_rng {
             state
         }
     }
+
+    /// Uniform numbers in [0, 1) from [`xorshift`] seeded `seed`: its top
+    /// 53 bits over 2⁵³.
+    pub fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
+        let mut bits = xorshift(seed);
+        move || (bits() >> 11) as f64 / (1u64 << 53) as f64
+    }
 }

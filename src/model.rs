@@ -574,8 +574,7 @@ mod tests {
     /// inside the disc and outside it.
     #[test]
     fn tip_scales_normalise_the_tip() {
-        let mut bits = crate::test_rng::xorshift(0x1234_5678);
-        let mut next = move || (bits() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut next = crate::test_rng::unit_numbers(0x1234_5678);
         let mut f32_differ = 0;
         for i in 0..200_000 {
             let tj = (60.0 * next()).to_radians().tan();
