@@ -139,6 +139,11 @@ pub struct Measurement {
     /// ([`speed_probe`]):
     /// times are comparable only between runs whose probes agree.
     pub speed_probe: f64,
+    /// The host's memory latency around the measurement, ns per dependent
+    /// load over a working set past the L2 cache ([`memory_probe`], the
+    /// slower of one before the runs and one after): the contention
+    /// [`Self::speed_probe`] cannot see.
+    pub memory_probe_ns: f64,
     /// Median over the runs of the share of the renderer's CPU time spent
     /// compositing the hit lists and writing the frame buffer (the rest is
     /// classification, intersection and hit storage; fast renderer:
@@ -172,6 +177,68 @@ pub fn speed_probe() -> f64 {
     }
     PROBE_STEPS as f64 / best / 1e9
 }
+
+/// Bytes of [`memory_probe`]'s chain: eight times this AMD EPYC's L2 (512
+/// KiB a core), an eighth of its L3: about a band's hit lists.
+const MEMORY_PROBE_BYTES: usize = 4 << 20;
+
+/// Loads of one [`memory_probe`] chain: about 2 ms on a quiet host.
+const MEMORY_PROBE_LOADS: usize = 1 << 17;
+
+/// How long a load from the shared caches takes now: the median of
+/// [`MEMORY_PROBE_CHAINS`] timed chains of dependent loads, each at a
+/// place the last one read, through one random cycle over
+/// [`MEMORY_PROBE_BYTES`], in nanoseconds a load.
+///
+/// [`speed_probe`] times one core's adder, which a neighbour on this
+/// shared host cannot slow down; a neighbour that fills the L3 cache or
+/// the memory bus can, and the renderer's hit lists (a band's outgrow the
+/// L2 cache) feel it. Session 22 saw level 8 take 1.75× its quiet time
+/// with the add probe at 0.92 of its quiet reading; over 400 level-8
+/// frames, each after a short load chain, frame time followed the loads'
+/// latency (correlation 0.38) and not the additions' (0.05; BENCHMARKS.md
+/// "Session 22"). So the bench prints both. It is an indicator, not a
+/// correction: a burst may fall between the probes and a row.
+///
+/// The 4 MiB are freed before the measurement's peak memory mark is reset
+/// ([`measure`]).
+pub fn memory_probe() -> f64 {
+    let next = probe_cycle(MEMORY_PROBE_BYTES / std::mem::size_of::<u32>());
+    let mut at = 0usize;
+    let times = (0..MEMORY_PROBE_CHAINS)
+        .map(|_| {
+            let started = Instant::now();
+            for _ in 0..MEMORY_PROBE_LOADS {
+                at = next[std::hint::black_box(at)] as usize;
+            }
+            started.elapsed().as_secs_f64()
+        })
+        .collect();
+    std::hint::black_box(at);
+    median(times) / MEMORY_PROBE_LOADS as f64 * 1e9
+}
+
+/// The [`memory_probe`]'s chain over `n` slots: `next[i]` is the slot
+/// read after slot `i`, all `n` in one cycle (Sattolo's shuffle, from a
+/// fixed seed, so every run walks the same order). No prefetcher can guess
+/// the next address, and each load waits for the last.
+fn probe_cycle(n: usize) -> Vec<u32> {
+    let mut next: Vec<u32> = (0..n as u32).collect();
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    for i in (1..n).rev() {
+        // xorshift64; a partner `j < i` (never `i` itself) is what makes
+        // the permutation a single cycle.
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        next.swap(i, (state % i as u64) as usize);
+    }
+    next
+}
+
+/// Timed chains of one [`memory_probe`], of which it takes the median:
+/// contention comes in bursts, which the best of them would hide.
+const MEMORY_PROBE_CHAINS: usize = 5;
 
 /// Peak resident set size of this process since the last reset, MiB.
 pub fn peak_rss_mib() -> Option<f64> {
@@ -226,6 +293,8 @@ fn measure(
             occlusion: case.occlusion,
         })
         .with_isa(isa);
+    // Before the peak memory mark is reset: the probe's chain is freed.
+    let memory_probe_ns = memory_probe();
     reset_peak_rss();
     let speed_probe = speed_probe();
     let frame = scene.frame(cfg.camera_pose(), 0.0);
@@ -245,6 +314,11 @@ fn measure(
         shares.push(stats.composite_share());
     }
     let pixels = (cfg.image.width as f64) * (cfg.image.height as f64);
+    // Read before the second memory probe allocates its chain.
+    let peak_rss_mib = peak_rss_mib().unwrap_or(f64::NAN);
+    // Bursts of contention last seconds: the slower of the probes before
+    // and after the runs.
+    let memory_probe_ns = memory_probe_ns.max(memory_probe());
     let m = Measurement {
         name: case.name.clone(),
         level: cfg.cloud.levels,
@@ -264,12 +338,13 @@ fn measure(
         hits_computed: stats.hits_computed,
         hits_composited: stats.hits_composited,
         spheres_tested: stats.spheres_tested,
-        peak_rss_mib: peak_rss_mib().unwrap_or(f64::NAN),
+        peak_rss_mib,
         must_ms: case.must_ms,
         aim_ms: case.aim_ms,
         mean_abs_delta_alpha: None,
         p99_abs_delta_alpha: None,
         speed_probe,
+        memory_probe_ns,
         composite_share: median(shares),
     };
     Ok((m, fb))
@@ -518,8 +593,8 @@ fn realtime(base: &Config, args: &BenchArgs) -> Result<Vec<Measurement>> {
 /// Prints the table1 preset in the shape of the seed's Table 1.
 fn print_table1(results: &[Measurement], out: &mut ReportLines) {
     out.line(format_args!(
-        "{:>5} {:>10} {:>3} {:>8} | {:>10} {:>10} {:>10} {:>8} | {:>10} {:>8} | {:>8} {:>12} {:>12} {:>8} | {:>5}",
-        "level", "spheres", "thr", "algo", "median ms", "min ms", "max ms", "speed-up", "paper ms", "paper x", "hits/px", "hits", "tested", "peak MiB", "probe"
+        "{:>5} {:>10} {:>3} {:>8} | {:>10} {:>10} {:>10} {:>8} | {:>10} {:>8} | {:>8} {:>12} {:>12} {:>8} | {:>5} {:>6}",
+        "level", "spheres", "thr", "algo", "median ms", "min ms", "max ms", "speed-up", "paper ms", "paper x", "hits/px", "hits", "tested", "peak MiB", "probe", "mem ns"
     ));
     for m in results {
         let paper = PAPER_TABLE1.iter().find(|p| p.0 == m.level);
@@ -539,7 +614,7 @@ fn print_table1(results: &[Measurement], out: &mut ReportLines) {
             None => ("-".to_string(), "-".to_string()),
         };
         out.line(format_args!(
-            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1} | {:>5.2}",
+            "{:>5} {:>10} {:>3} {:>8} | {:>10.2} {:>10.2} {:>10.2} {:>8} | {:>10} {:>8} | {:>8.2} {:>12} {:>12} {:>8.1} | {:>5.2} {:>6.1}",
             m.level,
             5u64.pow(m.level),
             m.threads,
@@ -554,21 +629,25 @@ fn print_table1(results: &[Measurement], out: &mut ReportLines) {
             m.hits_computed,
             m.spheres_tested,
             m.peak_rss_mib,
-            m.speed_probe
+            m.speed_probe,
+            m.memory_probe_ns
         ));
     }
     print_probe_note(results, out);
 }
 
-/// Says what the clock probes read, and warns when they disagree: then the
+/// Says what the host probes read, and warns when they disagree: then the
 /// host changed speed between rows and their times do not compare.
 fn print_probe_note(results: &[Measurement], out: &mut ReportLines) {
     if results.is_empty() {
         return;
     }
-    let probes = results.iter().map(|m| m.speed_probe);
-    let lo = probes.clone().fold(f64::INFINITY, f64::min);
-    let hi = probes.fold(0.0, f64::max);
+    let range = |probe: fn(&Measurement) -> f64| {
+        let values = results.iter().map(probe);
+        let lo = values.clone().fold(f64::INFINITY, f64::min);
+        (lo, values.fold(0.0, f64::max))
+    };
+    let (lo, hi) = range(|m| m.speed_probe);
     out.line(format_args!("host speed probe: {lo:.2} to {hi:.2} G dependent additions/s before the rows (probe column)"));
     if lo < 0.9 * hi {
         out.line(format_args!(
@@ -576,12 +655,28 @@ fn print_probe_note(results: &[Measurement], out: &mut ReportLines) {
             100.0 * (1.0 - lo / hi)
         ));
     }
+    let (lo, hi) = range(|m| m.memory_probe_ns);
+    out.line(format_args!(
+        "host memory probe: {lo:.1} to {hi:.1} ns a dependent load over {} MiB around the rows (mem ns column)",
+        MEMORY_PROBE_BYTES >> 20
+    ));
+    if hi > MEMORY_SLOWER * lo {
+        out.line(format_args!(
+            "warning: the host's shared caches slowed by {:.0}% during the bench (a busy neighbour); compare rows only where the memory probes agree",
+            100.0 * (hi / lo - 1.0)
+        ));
+    }
 }
+
+/// How much slower the slowest [`memory_probe`] of a bench may read than
+/// the fastest before the bench warns: loads vary more than additions on
+/// a quiet host.
+const MEMORY_SLOWER: f64 = 1.25;
 
 /// Prints the realtime preset with must/aim beside each value.
 fn print_realtime(results: &[Measurement], out: &mut ReportLines) {
     out.line(format_args!(
-        "{:<28} {:>3} {:>10} {:>8} {:>8} {:>6} | {:>8} {:>11} {:>11} {:>11} {:>8} | {:>9} {:>9} | {:>5}",
+        "{:<28} {:>3} {:>10} {:>8} {:>8} {:>6} | {:>8} {:>11} {:>11} {:>11} {:>8} | {:>9} {:>9} | {:>5} {:>6}",
         "scene",
         "thr",
         "median ms",
@@ -595,7 +690,8 @@ fn print_realtime(results: &[Measurement], out: &mut ReportLines) {
         "peak MiB",
         "mean|dA|",
         "p99|dA|",
-        "probe"
+        "probe",
+        "mem ns"
     ));
     for m in results {
         let verdict = match (m.must_ms, m.aim_ms) {
@@ -613,7 +709,7 @@ fn print_realtime(results: &[Measurement], out: &mut ReportLines) {
                 .unwrap_or_else(|| "-".to_string())
         };
         out.line(format_args!(
-            "{:<28} {:>3} {:>10.2} {} | {:>8.2} {:>11} {:>11} {:>11} {:>8.1} | {:>9} {:>9} | {:>5.2}",
+            "{:<28} {:>3} {:>10.2} {} | {:>8.2} {:>11} {:>11} {:>11} {:>8.1} | {:>9} {:>9} | {:>5.2} {:>6.1}",
             format!("{} {}", m.name, m.algorithm),
             m.threads,
             m.median_ms,
@@ -625,7 +721,8 @@ fn print_realtime(results: &[Measurement], out: &mut ReportLines) {
             m.peak_rss_mib,
             err(m.mean_abs_delta_alpha),
             err(m.p99_abs_delta_alpha),
-            m.speed_probe
+            m.speed_probe,
+            m.memory_probe_ns
         ));
     }
     print_probe_note(results, out);
@@ -686,6 +783,24 @@ mod tests {
     /// The probe times real work: a chain of 20 M dependent additions
     /// cannot be folded away (a folded loop would read thousands), so it
     /// reads a rate of a clock's size.
+    #[test]
+    fn memory_probe_walks_one_cycle_and_reads_a_plausible_latency() {
+        for n in [1, 2, 3, 10, 1000] {
+            let next = probe_cycle(n);
+            let mut seen = vec![false; n];
+            let mut at = 0;
+            for _ in 0..n {
+                assert!(!seen[at], "slot {at} of {n} visited twice");
+                seen[at] = true;
+                at = next[at] as usize;
+            }
+            assert_eq!(at, 0, "the walk over {n} slots closes");
+            assert!(seen.iter().all(|&s| s));
+        }
+        let ns = memory_probe();
+        assert!((0.1..10_000.0).contains(&ns), "probe read {ns} ns a load");
+    }
+
     #[test]
     fn clock_probe_reads_a_plausible_clock() {
         let a = speed_probe();

@@ -55,6 +55,7 @@ fn bench_prints_table_and_writes_json() {
         "spheres_tested",
         "peak_rss_mib",
         "speed_probe",
+        "memory_probe_ns",
         "composite_share",
         "cpu",
         "target_cpu",
@@ -66,6 +67,11 @@ fn bench_prints_table_and_writes_json() {
         .iter()
         .all(|r| r["speed_probe"].as_f64().unwrap() > 0.0));
     assert!(stdout.contains("host speed probe"), "{stdout}");
+    // And the latency of its shared caches, around every row.
+    assert!(rows
+        .iter()
+        .all(|r| r["memory_probe_ns"].as_f64().unwrap() > 0.0));
+    assert!(stdout.contains("host memory probe"), "{stdout}");
     // The machine, and the CPU the binary was compiled for, are named in
     // the first line and in every row.
     let cpu = cloudslice::cpu::description();
