@@ -185,10 +185,9 @@ const MEMORY_PROBE_BYTES: usize = 4 << 20;
 /// Loads of one [`memory_probe`] chain: about 2 ms on a quiet host.
 const MEMORY_PROBE_LOADS: usize = 1 << 17;
 
-/// How long a load from the shared caches takes now: the median of
-/// [`MEMORY_PROBE_CHAINS`] timed chains of dependent loads, each at a
-/// place the last one read, through one random cycle over
-/// [`MEMORY_PROBE_BYTES`], in nanoseconds a load.
+/// How long a load from the shared caches takes now: the median of five
+/// timed chains of dependent loads, each at a place the last one read,
+/// through one random cycle over 4 MiB, in nanoseconds a load.
 ///
 /// [`speed_probe`] times one core's adder, which a neighbour on this
 /// shared host cannot slow down; a neighbour that fills the L3 cache or
@@ -201,7 +200,7 @@ const MEMORY_PROBE_LOADS: usize = 1 << 17;
 /// correction: a burst may fall between the probes and a row.
 ///
 /// The 4 MiB are freed before the measurement's peak memory mark is reset
-/// ([`measure`]).
+/// (by the bench's measurement).
 pub fn memory_probe() -> f64 {
     let next = probe_cycle(MEMORY_PROBE_BYTES / std::mem::size_of::<u32>());
     let mut at = 0usize;
