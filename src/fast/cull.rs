@@ -68,7 +68,7 @@ impl Band<'_> {
     /// test passes wherever a leaf below could store a hit, and the image
     /// is the same.
     #[inline(always)]
-    pub(super) fn covers_open_ray<L: RunTests>(
+    fn covers_open_ray<L: RunTests>(
         &self,
         px: &mut BandPixels<L>,
         (cl0, cl1): (usize, usize),
@@ -113,7 +113,7 @@ impl Band<'_> {
 /// the leaf passes within `R` of the centre, inside `R'` with the same
 /// room. Tested by `ray_cull_passes_every_hit_of_a_leaf_inside`.
 #[inline(always)]
-pub(super) fn ray_cull_radius(s: &Sphere) -> f64 {
+fn ray_cull_radius(s: &Sphere) -> f64 {
     widened_radius(s.bound(), s.center.length())
 }
 
@@ -181,7 +181,7 @@ pub(super) fn column_entry_bound(geo: &SliceSphere, widened_r2: f64) -> f64 {
 /// rows, checked before the columns, lost (level 6 1.01–1.03: the scans'
 /// time is in open regions, where such a bound is open too).
 #[inline(always)]
-pub(super) fn covers_open_pixel<L: RunTests>(
+fn covers_open_pixel<L: RunTests>(
     px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),

@@ -10,13 +10,13 @@ use super::*;
 /// level 8 unchanged; exact rows everywhere made level 8 78 ms against 61).
 /// The exact rows stay for large spheres, where a rectangle wastes up to
 /// 1 − π/4 of its runs.
-pub(super) const EXACT_ROWS_ABOVE: u32 = 64;
+const EXACT_ROWS_ABOVE: u32 = 64;
 
 /// Runs of a taller leaf's column whose candidate rows are gathered into
 /// one mask ([`LeafLanes::batch_candidates`]): 64 rows, a `u64`. The unit
 /// tests' build takes one run, so that chunks end mid-column and the
 /// batch of 16 is stored between them.
-pub(super) const CHUNK_RUNS: usize = if cfg!(test) { 1 } else { 8 };
+const CHUNK_RUNS: usize = if cfg!(test) { 1 } else { 8 };
 
 /// What rendering a leaf in a band needs besides its pixels: the frame,
 /// the band's slices (its first column `first`), the sun in camera space,
@@ -39,7 +39,7 @@ impl Band<'_> {
     /// radius and its reciprocal, reused when the rendered sphere has that
     /// radius (a group's leaves share theirs) and replaced otherwise.
     #[inline(always)]
-    pub(super) fn leaf(
+    fn leaf(
         &self,
         s: &Sphere,
         key: f64,
@@ -247,19 +247,19 @@ pub(super) fn render_leaf_group<L: RunTests>(
 /// in camera space: with it, `w·sun = cosγ · this + sinγ sy` for the ray
 /// of slope γ in the slice ([`lanes::SliceSphere::sun_a`]).
 #[inline(always)]
-pub(super) fn slice_sun(slice: &ColumnSlice, sun: glam::DVec3) -> f64 {
+fn slice_sun(slice: &ColumnSlice, sun: glam::DVec3) -> f64 {
     slice.sin_beta * sun.x + slice.cos_beta * sun.z
 }
 
 /// One rendered sphere seen from one column's slice: what its rows share.
 #[derive(Clone, Copy, Default)]
-pub(super) struct LeafLanes {
+struct LeafLanes {
     /// The hit arithmetic's inputs (slice fields set per column).
-    pub(super) geo: SliceSphere,
+    geo: SliceSphere,
     /// Entry bound `|c| − r` (minus infinity without occlusion).
-    pub(super) key: f64,
+    key: f64,
     /// The hits' tie-break order ([`hit_order`]).
-    pub(super) order: u64,
+    order: u64,
 }
 
 impl LeafLanes {
@@ -268,7 +268,7 @@ impl LeafLanes {
     /// radius `1 / inv_r` (its slice fields are set per column by
     /// [`Self::set_slice`]).
     #[inline]
-    pub(super) fn new(
+    fn new(
         frame: &FrameSetup,
         ci: usize,
         s: &Sphere,
@@ -300,7 +300,7 @@ impl LeafLanes {
     /// term is `sun_a`; when the sphere meets it, its slice coordinates
     /// are set (seed step 4) and `true` returned.
     #[inline(always)]
-    pub(super) fn set_slice(&mut self, slice: &ColumnSlice, c: glam::DVec3, sun_a: f64) -> bool {
+    fn set_slice(&mut self, slice: &ColumnSlice, c: glam::DVec3, sun_a: f64) -> bool {
         let d = slice.signed_distance(c);
         if d.abs() >= self.geo.r {
             return false;
@@ -313,7 +313,7 @@ impl LeafLanes {
     /// `c` for the slice of `slice`, which it meets at signed distance `d`
     /// from its plane, and the slice's sun term `sun_a`.
     #[inline(always)]
-    pub(super) fn enter_slice(&mut self, slice: &ColumnSlice, c: glam::DVec3, d: f64, sun_a: f64) {
+    fn enter_slice(&mut self, slice: &ColumnSlice, c: glam::DVec3, d: f64, sun_a: f64) {
         self.geo.d2 = d * d;
         self.geo.a = slice.forward_coordinate(c);
         self.geo.sun_a = sun_a;
@@ -328,7 +328,7 @@ impl LeafLanes {
     /// whether it is closed, which a quarter of level 10's runs are (table1
     /// level 10 0.986, level 8 0.997, `bench --trial-pairs`, session 14).
     #[inline(always)]
-    pub(super) fn render_run<L: RunTests>(
+    fn render_run<L: RunTests>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -346,7 +346,7 @@ impl LeafLanes {
     /// than `r` to the centre (seed step 5's discriminant, SIMD compares
     /// over the lanes, [`lanes`]) get their hits ([`Self::render_rows`]).
     #[inline(always)]
-    pub(super) fn render_open_run<L: RunTests, const BATCHED: bool>(
+    fn render_open_run<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -385,7 +385,7 @@ impl LeafLanes {
     /// pairs. Batched, the caller has made room in the batch for every
     /// lane written.
     #[inline(always)]
-    pub(super) fn render_rows<L: RunTests, const BATCHED: bool>(
+    fn render_rows<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -436,7 +436,7 @@ impl LeafLanes {
     /// `j0 + k`) of band column `cl`, a chunk of up to [`CHUNK_RUNS`] runs,
     /// into the batch ([`HitBatch`]) by [`Self::render_rows`].
     #[inline(always)]
-    pub(super) fn batch_candidates<L: RunTests>(
+    fn batch_candidates<L: RunTests>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -457,7 +457,7 @@ impl LeafLanes {
     /// column `cl` in its pixel, unless the pixel is saturated in front of
     /// it (seed step 7 with occlusion).
     #[inline(always)]
-    pub(super) fn store<L: RunTests, const BATCHED: bool>(
+    fn store<L: RunTests, const BATCHED: bool>(
         &self,
         px: &mut BandPixels<L>,
         cl: usize,
@@ -483,7 +483,7 @@ impl LeafLanes {
     /// Stores the hits waiting in the batch ([`HitBatch`]), in the order
     /// they were computed, and empties it.
     #[inline(always)]
-    pub(super) fn store_batch<L: RunTests>(&self, px: &mut BandPixels<L>, stats: &mut RenderStats) {
+    fn store_batch<L: RunTests>(&self, px: &mut BandPixels<L>, stats: &mut RenderStats) {
         for k in 0..px.batch.len {
             let p = px.batch.hits[k];
             let hit = (p.entry, p.transmittance, p.cos_sun);

@@ -13,7 +13,7 @@ use super::*;
 /// 1920×1080 0.98–0.99, level 8 even; 16 read level 6 1.015–1.026 and
 /// level 8 0.985 against 8. Peak memory: 4.6 MB a thread more at 800×600
 /// (level 10 52.8 → 58.2 MiB).
-pub(super) const LIST_ROOM: usize = 8;
+const LIST_ROOM: usize = 8;
 
 /// Block bounds a column's cull scan compares with a key at once
 /// ([`covers_open_pixel`]): one AVX register. Eight read level 6 1.012 /
@@ -53,7 +53,7 @@ pub(super) struct BandLayout {
 impl BandLayout {
     /// The layout of a band of `columns` columns of `h` rows.
     #[inline(always)]
-    pub(super) fn new(columns: usize, h: usize) -> Self {
+    fn new(columns: usize, h: usize) -> Self {
         let stride = h + ROW_LANES;
         BandLayout {
             stride,
@@ -311,7 +311,7 @@ impl<L: RunTests> BandPixels<'_, L> {
 /// copy; the two together: level 6 0.99, level 8 0.994, level 10 even,
 /// by `bench --trial-pairs`).
 #[inline(always)]
-pub(super) fn insert_by_swaps(list: &mut Vec<Hit>, at: usize, hit: Hit) {
+fn insert_by_swaps(list: &mut Vec<Hit>, at: usize, hit: Hit) {
     let mut carry = hit;
     for h in &mut list[at..] {
         std::mem::swap(h, &mut carry);

@@ -10,7 +10,7 @@ use super::*;
 /// 10 1.008 and 1.08, 16384 1.01–1.02 everywhere. Coarser buckets walk
 /// fewer empty ones and take more nodes last in first out, nearer the
 /// node just expanded; too coarse, the front-to-back order goes.
-pub(super) const QUEUE_BUCKETS: usize = 2048;
+const QUEUE_BUCKETS: usize = 2048;
 
 /// The best-first queue of a band's descent: nodes (sphere, cloud and
 /// screen rectangle) by entry bound, in [`QUEUE_BUCKETS`] buckets over the roots' key range (table1:
@@ -41,33 +41,33 @@ pub(super) const QUEUE_BUCKETS: usize = 2048;
 #[derive(Default)]
 pub(super) struct BucketQueue {
     /// Per bucket: its last pushed node + 1 (0: empty).
-    pub(super) head: Vec<u32>,
+    head: Vec<u32>,
     /// Every node pushed this band, with its bucket link.
-    pub(super) nodes: Vec<QueuedNode>,
+    nodes: Vec<QueuedNode>,
     /// Key of bucket 0's start, and buckets per unit of key.
-    pub(super) origin: f64,
-    pub(super) scale: f64,
+    origin: f64,
+    scale: f64,
     /// No bucket below this one holds a node.
-    pub(super) cursor: usize,
+    cursor: usize,
     /// No bucket above this one holds a node: an emptied queue is known
     /// at once, not after a scan of the buckets left (every band's last
     /// pop scanned up to all 4096: a quarter of an empty frame's time).
-    pub(super) last: usize,
+    last: usize,
 }
 
 /// A node in a [`BucketQueue`].
 #[derive(Clone, Copy)]
-pub(super) struct QueuedNode {
+struct QueuedNode {
     /// The sphere, but for its radius, which its level gives
     /// ([`crate::scene::FrameCloud::radius_by_level`]).
-    pub(super) center: glam::DVec3,
-    pub(super) index: u64,
+    center: glam::DVec3,
+    index: u64,
     /// Its screen rectangle (columns, rows: first and last).
-    pub(super) rect: [u16; 4],
+    rect: [u16; 4],
     /// The node pushed into its bucket before it + 1 (0: none).
-    pub(super) next: u32,
+    next: u32,
     /// `cloud · 16 + level` (levels are at most 12: `config`).
-    pub(super) cloud_level: u32,
+    cloud_level: u32,
 }
 
 /// A sphere's screen rectangle: (columns, rows), inclusive
@@ -104,13 +104,7 @@ impl BucketQueue {
     /// force: left to the compiler it stayed a call, 5% of level 10's
     /// time (level 10 −2.5% instructions, wall 0.98, 9 rounds).
     #[inline(always)]
-    pub(super) fn push(
-        &mut self,
-        key: f64,
-        cloud: u32,
-        sphere: Sphere,
-        ((i0, i1), (j0, j1)): ScreenRect,
-    ) {
+    fn push(&mut self, key: f64, cloud: u32, sphere: Sphere, ((i0, i1), (j0, j1)): ScreenRect) {
         // Clamped into the range, and never behind the cursor (which a
         // key at or beyond the last one taken cannot be, but rounding
         // must not lose a node).

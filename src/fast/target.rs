@@ -19,11 +19,11 @@
 /// `band_targets_write_each_pixel_once` checks it from threads, and
 /// passes under Miri (`cargo +nightly miri test --lib band_targets`).
 pub(super) struct BandTarget<'a> {
-    pub(super) rgba: *mut [f32; 4],
-    pub(super) depth: *mut f32,
+    rgba: *mut [f32; 4],
+    depth: *mut f32,
     /// Image width and height.
-    pub(super) width: usize,
-    pub(super) height: usize,
+    width: usize,
+    height: usize,
     /// The band's first column and its number of columns.
     pub(super) first: usize,
     pub(super) columns: usize,
@@ -31,7 +31,7 @@ pub(super) struct BandTarget<'a> {
     /// ([`crate::composite::FrameBuffer`]): `words` u64 a column, as `touched`.
     pub(super) known_clear: &'a mut [u64],
     /// The planes' borrow, which the pointers stand for.
-    pub(super) planes: std::marker::PhantomData<(&'a mut [[f32; 4]], &'a mut [f32])>,
+    planes: std::marker::PhantomData<(&'a mut [[f32; 4]], &'a mut [f32])>,
 }
 
 // SAFETY: a target's pointers reach only its own columns (checked in
