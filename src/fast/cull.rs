@@ -181,7 +181,7 @@ pub(super) fn column_entry_bound(geo: &SliceSphere, widened_r2: f64) -> f64 {
 /// rows, checked before the columns, lost (level 6 1.01–1.03: the scans'
 /// time is in open regions, where such a bound is open too).
 #[inline(always)]
-fn covers_open_pixel<L: RunTests>(
+pub(super) fn covers_open_pixel<L: RunTests>(
     px: &mut BandPixels<L>,
     (cl0, cl1): (usize, usize),
     rows: (u32, u32),
