@@ -193,14 +193,14 @@ const MEMORY_PROBE_LOADS: usize = 1 << 17;
 /// shared host cannot slow down; a neighbour that fills the L3 cache or
 /// the memory bus can, and the renderer's hit lists (a band's outgrow the
 /// L2 cache) feel it. Session 22 saw level 8 take 1.75× its quiet time
-/// with the add probe at 0.92 of its quiet reading; over 400 level-8
+/// with the add probe at 0.94 of its quiet reading; over 400 level-8
 /// frames, each after a short load chain, frame time followed the loads'
 /// latency (correlation 0.38) and not the additions' (0.05; BENCHMARKS.md
 /// "Session 22"). So the bench prints both. It is an indicator, not a
 /// correction: a burst may fall between the probes and a row.
 ///
-/// The 4 MiB are freed before the measurement's peak memory mark is reset
-/// (by the bench's measurement).
+/// The bench frees the chain's 4 MiB before it resets a row's peak memory
+/// mark, and takes the second probe after it has read the peak.
 pub fn memory_probe() -> f64 {
     let next = probe_cycle(MEMORY_PROBE_BYTES / std::mem::size_of::<u32>());
     let mut at = 0usize;
