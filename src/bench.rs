@@ -223,14 +223,11 @@ pub fn memory_probe() -> f64 {
 /// the next address, and each load waits for the last.
 fn probe_cycle(n: usize) -> Vec<u32> {
     let mut next: Vec<u32> = (0..n as u32).collect();
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut random = crate::xorshift(0x9e37_79b9_7f4a_7c15);
     for i in (1..n).rev() {
-        // xorshift64; a partner `j < i` (never `i` itself) is what makes
-        // the permutation a single cycle.
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        next.swap(i, (state % i as u64) as usize);
+        // A partner `j < i` (never `i` itself) is what makes the
+        // permutation a single cycle.
+        next.swap(i, (random() % i as u64) as usize);
     }
     next
 }
@@ -779,9 +776,9 @@ mod tests {
         assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
     }
 
-    /// The probe times real work: a chain of 20 M dependent additions
-    /// cannot be folded away (a folded loop would read thousands), so it
-    /// reads a rate of a clock's size.
+    /// The memory probe's chain visits every slot once before it closes,
+    /// for sizes from one slot up, and the probe reads a latency of a
+    /// memory load's size (neither a folded loop's nor a page fault's).
     #[test]
     fn memory_probe_walks_one_cycle_and_reads_a_plausible_latency() {
         for n in [1, 2, 3, 10, 1000] {
@@ -800,6 +797,9 @@ mod tests {
         assert!((0.1..10_000.0).contains(&ns), "probe read {ns} ns a load");
     }
 
+    /// The probe times real work: a chain of 20 M dependent additions
+    /// cannot be folded away (a folded loop would read thousands), so it
+    /// reads a rate of a clock's size.
     #[test]
     fn clock_probe_reads_a_plausible_clock() {
         let a = speed_probe();

@@ -684,7 +684,7 @@ mod tests {
     /// sort declines exactly the lists with a tie.
     #[test]
     fn sort_hits_orders_by_entry_then_order() {
-        let mut next = crate::test_rng::xorshift(0x9e37_79b9_7f4a_7c15);
+        let mut next = crate::xorshift(0x9e37_79b9_7f4a_7c15);
         for len in 0..=40usize {
             for case in 0..60 {
                 let mut list: Vec<Hit> = (0..len)

@@ -29,24 +29,24 @@ pub mod scene;
 pub mod stdout;
 pub mod timing;
 
+/// A xorshift64 generator seeded with `state` (non-zero): a fixed,
+/// portable sequence of `u64` (the bench's memory probe, the unit tests).
+pub(crate) fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 /// Helpers of the unit tests.
 #[cfg(test)]
 mod test_rng {
-    /// A xorshift64 generator seeded with `state` (non-zero): a fixed,
-    /// portable sequence of `u64`.
-    pub fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
-        move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        }
-    }
-
-    /// Uniform numbers in [0, 1) from [`xorshift`] seeded `seed`: its top
-    /// 53 bits over 2⁵³.
+    /// Uniform numbers in [0, 1) from [`crate::xorshift`] seeded `seed`:
+    /// its top 53 bits over 2⁵³.
     pub fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
-        let mut bits = xorshift(seed);
+        let mut bits = crate::xorshift(seed);
         move || (bits() >> 11) as f64 / (1u64 << 53) as f64
     }
 }
