@@ -9,7 +9,7 @@
 //! thread as the fast renderer pulls its bands) so that the
 //! speed ratio measures the algorithms.
 
-use crate::composite::{chord, composite_sorted, hit_order, make_hit, FrameBuffer, Hit};
+use crate::composite::{chord, composite_sorted, make_hit, FrameBuffer, Hit};
 use crate::cpu::Isa;
 use crate::model::Sphere;
 use crate::render::Workers;
@@ -150,15 +150,9 @@ fn trace_pixel(
                 let inv_r = 1.0 / s.radius;
                 let cos_sun = (entry * dir_sun - c.dot(frame.sun_camera)) * inv_r;
                 let sigma = frame.clouds[ci].sigma_by_level[s.level as usize];
-                scratch.hits.push(make_hit(
-                    entry,
-                    length,
-                    h2,
-                    inv_r,
-                    sigma,
-                    cos_sun,
-                    hit_order(ci, s.index),
-                ));
+                scratch
+                    .hits
+                    .push(make_hit(entry, length, h2, inv_r, sigma, cos_sun));
             }
         } else {
             for child in frame.children(ci, &s) {

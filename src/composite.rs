@@ -4,22 +4,69 @@
 
 /// One sphere met by one ray: what compositing needs and nothing more (the
 /// colour is built from `cos_sun` when the hit is composited).
+///
+/// Sixteen bytes, four to a cache line. The fast renderer's per-pixel
+/// lists are most of a band's memory: with 32-byte hits (every field 64
+/// bits wide, and a sphere index for the tie-break) a band's lists
+/// outgrew the L2 cache, and table1 level 6 on one thread took 420 k
+/// simulated L2 misses a frame (cachegrind, 512 KiB of L2), 269 k with
+/// 16-byte ones. Interleaved against the 32-byte hits on this shared host
+/// (session 23, fastest frames of 16–20 rounds): 1920×1080 0.85, level 8
+/// on two threads 0.91 and on one 0.99, level 10 exact and level 6 0.995,
+/// LOD even: the busier the host, the more it pays.
+///
+/// The entry stays an f64: both renderers order hits by it, and they
+/// compute it by different arithmetic (slices against 3D rays), so a
+/// coarser entry would let two hits a fraction of a millimetre apart
+/// (one float apart at cloud distances) round to one value in one
+/// renderer and two in the other, and be composited in different orders
+/// — which the early exit's renormalisation can make visible (a level-6
+/// pixel read 0.907 against 0.960 that way). `transmittance` and
+/// `cos_sun` are rounded to the nearest float in [`Hit::new`], through
+/// which both renderers make every hit: relative errors of 6e-8, carried
+/// by compositing (in f64) far below the half-float outputs.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(16))]
 pub struct Hit {
     /// Entry distance `max(l1, 0)` along the unit ray, metres.
     pub entry: f64,
-    /// Total order among hits of equal entry (the eye inside several
-    /// spheres): cloud and sphere index. Both renderers sort by
-    /// (entry, order).
-    pub order: u64,
     /// Modified transmittance `T' = T·f + 1 − f` (SPEC section 4 step 4).
-    pub transmittance: f64,
+    pub transmittance: f32,
     /// Cosine between the entry-point normal and the sun.
-    pub cos_sun: f64,
+    pub cos_sun: f32,
 }
 
 impl Hit {
-    /// Sort key: entry distance, then the tie-break order.
+    /// The hit of entry `entry`, with the modified transmittance
+    /// `transmittance` and sun cosine `cos_sun` (computed in f64) rounded
+    /// to the nearest float. Every hit of both renderers is made here.
+    #[inline(always)]
+    pub fn new(entry: f64, transmittance: f64, cos_sun: f64) -> Hit {
+        Hit {
+            entry,
+            transmittance: transmittance as f32,
+            cos_sun: cos_sun as f32,
+        }
+    }
+
+    /// Compositing order (SPEC section 4 step 6): by entry, and hits of
+    /// equal entry by sun cosine, then transmittance, each in IEEE total
+    /// order.
+    ///
+    /// SPEC section 4 leaves equal entries unordered; they are the eye
+    /// inside several spheres (entry 0; anywhere else two entries are
+    /// equal by accident only). Both renderers must order them alike, and
+    /// there the sun cosine is the same bits in both: at entry 0 it is
+    /// `−(c·sun)/r`, from the sphere's centre and radius alone, which both
+    /// take from the same tree (a transmittance, computed from slices in
+    /// one and from 3D rays in the other, differs in its last bits, and
+    /// ordering by it first made the two renderers composite two spheres
+    /// in different orders: `eye_inside_leaf_sphere` failed). Hits of
+    /// equal entry and sun cosine have the same colour, so they composite
+    /// alike in either order, early exit included; the transmittance
+    /// after them only makes the order total, so that every sort gives
+    /// the same bits. (Until session 23 a hit carried its sphere's index
+    /// for the tie-break: 8 of its then 32 bytes.)
     #[inline]
     pub fn before(&self, other: &Hit) -> bool {
         // Equal entries are rare (the eye inside several spheres), so the
@@ -29,15 +76,26 @@ impl Hit {
         if self.entry != other.entry {
             self.entry < other.entry
         } else {
-            self.order < other.order
+            self.tie_break(other).is_lt()
         }
     }
-}
 
-/// The `order` of sphere `index` of cloud `cloud`.
-#[inline]
-pub fn hit_order(cloud: usize, index: u64) -> u64 {
-    ((cloud as u64) << 40) | index
+    /// The order of hits of equal entry ([`Self::before`]).
+    #[inline]
+    fn tie_break(&self, other: &Hit) -> std::cmp::Ordering {
+        self.cos_sun
+            .total_cmp(&other.cos_sun)
+            .then(self.transmittance.total_cmp(&other.transmittance))
+    }
+
+    /// [`Self::before`] as an [`Ordering`](std::cmp::Ordering), for the
+    /// library's sorts: the entries in IEEE total order, then the tie-break.
+    #[inline]
+    pub fn cmp_order(&self, other: &Hit) -> std::cmp::Ordering {
+        self.entry
+            .total_cmp(&other.entry)
+            .then_with(|| self.tie_break(other))
+    }
 }
 
 /// Entry and length of a unit ray's path through a sphere in front of the
@@ -229,10 +287,10 @@ pub(crate) const EXP2_64THS: [f64; 64] = {
     out
 };
 
-/// The hit of a ray on a sphere of radius `r` (given as `inv_r = 1 / r`)
-/// whose centre is at squared distance `h2` from the ray (SPEC section 4
-/// steps 1–4), given the entry and path length from [`chord`], the
-/// extinction `sigma` and the sun cosine at the entry.
+/// The modified transmittance `T' = T·f + 1 − f` (SPEC section 4 steps
+/// 2–4) of a ray through a sphere of radius `r` (given as `inv_r = 1 /
+/// r`) whose centre is at squared distance `h2` from the ray, for a path
+/// of `length` (from [`chord`]) through a medium of extinction `sigma`.
 ///
 /// `h / r` is formed as `h · (1/r)`, the reciprocal taken once per sphere
 /// by the caller: the division unit was the busiest part of the fast
@@ -241,24 +299,19 @@ pub(crate) const EXP2_64THS: [f64; 64] = {
 /// anything the image shows. Both renderers form it so (SPEC section 5's
 /// fast ≡ classic).
 #[inline]
-pub fn make_hit(
-    entry: f64,
-    length: f64,
-    h2: f64,
-    inv_r: f64,
-    sigma: f64,
-    cos_sun: f64,
-    order: u64,
-) -> Hit {
+pub fn hit_transmittance(length: f64, h2: f64, inv_r: f64, sigma: f64) -> f64 {
     let base = exp_neg(sigma * length);
     // Modifier f = 1 − h/r fades the sphere towards its rim.
     let f = 1.0 - h2.sqrt() * inv_r;
-    Hit {
-        entry,
-        order,
-        transmittance: base * f + 1.0 - f,
-        cos_sun,
-    }
+    base * f + 1.0 - f
+}
+
+/// The hit (SPEC section 4 steps 1–4) of entry `entry`, path `length`
+/// ([`chord`]) and sun cosine `cos_sun` at the entry, through a sphere
+/// as [`hit_transmittance`] takes it.
+#[inline]
+pub fn make_hit(entry: f64, length: f64, h2: f64, inv_r: f64, sigma: f64, cos_sun: f64) -> Hit {
+    Hit::new(entry, hit_transmittance(length, h2, inv_r, sigma), cos_sun)
 }
 
 /// A pixel being composited front to back (SPEC section 4 steps 6–8).
@@ -286,7 +339,7 @@ impl Default for PixelAccumulator {
 }
 
 impl PixelAccumulator {
-    /// Adds the next hit in (entry, order) order:
+    /// Adds the next hit in compositing order ([`Hit::before`]):
     /// `C += c_i (1 − T_i') Π_{k<i} T_k'`. Fires the early exit once
     /// `Π ≤ min_transmittance` (> 0), making the pixel opaque with its colour
     /// scaled by `1 / (1 − Π)`. Returns true when the pixel became opaque.
@@ -310,12 +363,12 @@ impl PixelAccumulator {
     /// `C += c_i (1 − T_i') Π_{k<i} T_k'`, then `Π *= T_i'`.
     #[inline(always)]
     fn blend(&mut self, hit: &Hit, shading: &crate::scene::Shading) {
-        let c = shading.color(hit.cos_sun);
-        let w = (1.0 - hit.transmittance) * self.transmittance;
+        let c = shading.color(f64::from(hit.cos_sun));
+        let w = (1.0 - f64::from(hit.transmittance)) * self.transmittance;
         self.rgb[0] += c[0] * w;
         self.rgb[1] += c[1] * w;
         self.rgb[2] += c[2] * w;
-        self.transmittance *= hit.transmittance;
+        self.transmittance *= f64::from(hit.transmittance);
     }
 
     /// The early exit: opaque, the colour renormalised by `1 / (1 − Π)`.
@@ -376,7 +429,7 @@ impl PixelAccumulator {
     }
 }
 
-/// Sorts hits into compositing order, by (entry, order) (seed step 7):
+/// Sorts hits into compositing order, [`Hit::before`] (seed step 7):
 /// lists of 3 to [`RANK_SORT_MAX`] hits by rank ([`sort_by_rank`]), the
 /// others (ties, and lists of 2) up to 32 hits by insertion, else the
 /// library sort (at level 10 lists reach 20–30 hits when they saturate;
@@ -389,7 +442,7 @@ pub fn sort_hits(list: &mut [Hit]) {
         if n <= 32 {
             insertion_sort(list);
         } else {
-            list.sort_unstable_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+            list.sort_unstable_by(Hit::cmp_order);
         }
     }
 }
@@ -411,8 +464,8 @@ pub const RANK_SORT_MAX: usize = 32;
 /// on the nearly sorted lists the early exit sees (table1 level 6: 5 hits,
 /// 1.9 moves; level 8: 8.6 hits, 6.6 moves) its loop exits mispredict
 /// about every other hit. Returns false, leaving the list untouched, when
-/// two entries are equal (the eye inside several spheres: their order
-/// decides, see [`Hit::before`]) or the list is longer: equal entries
+/// two entries are equal (the eye inside several spheres: the tie-break
+/// of [`Hit::before`] decides) or the list is longer: equal entries
 /// share a place, which is detected.
 #[inline(always)]
 pub fn sort_by_rank(list: &mut [Hit]) -> bool {
@@ -455,7 +508,6 @@ fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
     }
     let mut sorted = [Hit {
         entry: 0.0,
-        order: 0,
         transmittance: 0.0,
         cos_sun: 0.0,
     }; N];
@@ -472,11 +524,10 @@ fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
         // left out of the copy.
         let Hit {
             entry,
-            order,
             transmittance,
             cos_sun,
         } = *s;
-        (d.entry, d.order, d.transmittance, d.cos_sun) = (entry, order, transmittance, cos_sun);
+        (d.entry, d.transmittance, d.cos_sun) = (entry, transmittance, cos_sun);
     }
     true
 }
@@ -496,8 +547,8 @@ fn insertion_sort(list: &mut [Hit]) {
     }
 }
 
-/// Composites a list of hits (any order) into one pixel: sort by (entry,
-/// order), then add front to back until the early exit. Returns the pixel and
+/// Composites a list of hits (any order) into one pixel: sort into
+/// compositing order ([`Hit::before`]), then add front to back until the early exit. Returns the pixel and
 /// how many hits were composited.
 pub fn composite_sorted(
     hits: &mut [Hit],
@@ -678,12 +729,13 @@ mod tests {
     }
 
     /// Every sort of `sort_hits` (by rank, by insertion, the library's)
-    /// gives the order of a plain stable sort by (entry, order), on lists
-    /// of every length up to 40 with distinct entries, with ties (several
-    /// at 0, the eye inside), sorted, reversed and shuffled; and the rank
-    /// sort declines exactly the lists with a tie.
+    /// gives the order of a plain stable sort by [`Hit::cmp_order`], on
+    /// lists of every length up to 40 with distinct entries, with ties
+    /// (several at 0, the eye inside; equal sun cosines among them, so
+    /// that the transmittance decides), sorted, reversed and shuffled; and the
+    /// rank sort declines exactly the lists with a tie.
     #[test]
-    fn sort_hits_orders_by_entry_then_order() {
+    fn sort_hits_orders_by_entry_then_values() {
         let mut next = crate::xorshift(0x9e37_79b9_7f4a_7c15);
         for len in 0..=40usize {
             for case in 0..60 {
@@ -695,19 +747,16 @@ mod tests {
                             2 => i as f64,            // sorted
                             _ => (len - i) as f64,    // reversed
                         };
-                        Hit {
-                            entry,
-                            order: next() % 64 + 64 * i as u64,
-                            transmittance: (next() % 100) as f64 / 100.0,
-                            cos_sun: i as f64,
-                        }
+                        let cosines = if case % 2 == 1 { 3 } else { 1000 };
+                        let cos_sun = (next() % cosines) as f64 / 1000.0;
+                        Hit::new(entry, (next() % 100) as f64 / 100.0, cos_sun)
                     })
                     .collect();
                 if case % 8 == 7 {
                     list.iter_mut().take(3).for_each(|h| h.entry = 0.0);
                 }
                 let mut want = list.clone();
-                want.sort_by(|a, b| a.entry.total_cmp(&b.entry).then(a.order.cmp(&b.order)));
+                want.sort_by(Hit::cmp_order);
                 let mut got = list.clone();
                 sort_hits(&mut got);
                 assert_eq!(got, want, "length {len}, case {case}");
@@ -759,18 +808,13 @@ mod tests {
         let mut checked = 0;
         for case in 0..2000 {
             let mut hits: Vec<Hit> = (0..1 + case % 30)
-                .map(|k| Hit {
-                    entry: 100.0 * unit(),
-                    order: k as u64,
-                    transmittance: 0.3 + 0.7 * unit(),
-                    cos_sun: 2.0 * unit() - 1.0,
-                })
+                .map(|_| Hit::new(100.0 * unit(), 0.3 + 0.7 * unit(), 2.0 * unit() - 1.0))
                 .collect();
             sort_hits(&mut hits);
             // Cut after the hit where the product first reaches min_t.
-            let mut t = 1.0;
+            let mut t = 1.0f64;
             let Some(last) = hits.iter().position(|h| {
-                t *= h.transmittance;
+                t *= f64::from(h.transmittance);
                 t <= min_t
             }) else {
                 continue;
@@ -828,28 +872,74 @@ mod tests {
         assert!((10_000..17_000).contains(&far), "{far}");
     }
 
+    /// Two hits out of order composite front to back to the closed form;
+    /// with an early exit at 0.5 the third is never reached and the colour
+    /// is renormalised. The transmittances are exact in f32, as
+    /// [`Hit::new`] stores them, so the sums are exact to a few ulp.
     #[test]
     fn compositing_order_and_early_exit() {
         let s = Shading::default();
-        let h = |entry, t| Hit {
-            entry,
-            order: 0,
-            transmittance: t,
-            cos_sun: 1.0,
-        };
-        // Exact sum: alpha = 1 − Π T'.
-        let (acc, n) = composite_sorted(&mut [h(5.0, 0.5), h(1.0, 0.8)], &s, 0.0);
+        let h = |entry, t| Hit::new(entry, t, 1.0);
+        // Exact sum: alpha = 1 − Π T' = 1 − 0.75 · 0.5.
+        let (acc, n) = composite_sorted(&mut [h(5.0, 0.5), h(1.0, 0.75)], &s, 0.0);
         assert_eq!(n, 2);
-        assert!((acc.resolve().0[3] - 0.6).abs() < 1e-7);
+        assert_eq!(acc.resolve().0[3], 0.625);
         assert_eq!(acc.depth, 1.0);
-        // Colour: c(1 − 0.8) + c(1 − 0.5)·0.8 = 0.6 c.
+        // Colour: c(1 − 0.75) + c(1 − 0.5)·0.75 = 0.625 c.
         let c = s.color(1.0);
-        assert!((acc.rgb[0] - 0.6 * c[0]).abs() < 1e-12);
+        assert!((acc.rgb[0] - 0.625 * c[0]).abs() < 1e-12);
         // Early exit at 0.5: stops after the second hit and renormalises.
-        let (acc, n) = composite_sorted(&mut [h(5.0, 0.5), h(1.0, 0.8), h(9.0, 0.1)], &s, 0.5);
+        let (acc, n) = composite_sorted(&mut [h(5.0, 0.5), h(1.0, 0.75), h(9.0, 0.1)], &s, 0.5);
         assert_eq!(n, 2);
         assert!(acc.opaque);
         assert_eq!(acc.resolve().0[3], 1.0);
         assert!((acc.rgb[0] - c[0]).abs() < 1e-12);
+    }
+
+    /// Hits of equal entry are ordered by sun cosine, then transmittance,
+    /// whatever order they come in; hits equal in every field composite
+    /// to the same bits either way round.
+    #[test]
+    fn equal_entries_are_ordered_by_their_values() {
+        let s = Shading::default();
+        let a = Hit::new(0.0, 0.5, -0.5);
+        let b = Hit::new(0.0, 0.25, 0.5);
+        let c = Hit::new(0.0, 0.5, 0.5);
+        assert!(a.before(&b) && b.before(&c) && a.before(&c));
+        assert!(!b.before(&a) && !c.before(&b) && !a.before(&a));
+        let mut shuffled = [c, a, b];
+        sort_hits(&mut shuffled);
+        assert_eq!(shuffled, [a, b, c]);
+        let mut reversed = [c, b, a];
+        let (one, _) = composite_sorted(&mut reversed, &s, 0.0);
+        let (other, _) = composite_sorted(&mut [b, a, c], &s, 0.0);
+        assert_eq!(one.rgb.map(f64::to_bits), other.rgb.map(f64::to_bits));
+        // Equal entry and sun cosine (b, c): one colour, so either order
+        // composites alike to rounding, and so does the early exit, which
+        // at 0.3 fires after b alone one way round and after both the other.
+        for min_t in [0.0, 0.2, 0.3] {
+            let in_order = |first: &Hit, second: &Hit| {
+                let mut acc = PixelAccumulator::default();
+                if !acc.add(first, &s, min_t) {
+                    acc.add(second, &s, min_t);
+                }
+                acc.resolve()
+            };
+            let (one, other) = (in_order(&b, &c), in_order(&c, &b));
+            for ch in 0..4 {
+                assert!(
+                    (one.0[ch] - other.0[ch]).abs() < 1e-6,
+                    "{min_t}: {one:?} {other:?}"
+                );
+            }
+            assert_eq!(one.1, other.1);
+        }
+    }
+
+    /// Sixteen bytes, four hits to a cache line ([`Hit`]).
+    #[test]
+    fn hits_take_sixteen_bytes() {
+        assert_eq!(std::mem::size_of::<Hit>(), 16);
+        assert_eq!(std::mem::align_of::<Hit>(), 16);
     }
 }

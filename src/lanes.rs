@@ -428,8 +428,8 @@ pub fn hit_row(s: &SliceSphere, cg: f64, sg: f64) -> Option<(f64, f64, f64)> {
     let h2 = s.d2 + e * e;
     let (entry, length) = crate::composite::chord(p, h2, s.q, s.r2)?;
     let cos_sun = (entry * (cg * s.sun_a + sg * s.sun_y) - s.c_sun) * s.inv_r;
-    let hit = crate::composite::make_hit(entry, length, h2, s.inv_r, s.sigma, cos_sun, 0);
-    Some((entry, hit.transmittance, cos_sun))
+    let transmittance = crate::composite::hit_transmittance(length, h2, s.inv_r, s.sigma);
+    Some((entry, transmittance, cos_sun))
 }
 
 /// [`hit_row`] for two rows in the lanes of one SIMD register each (SSE2;

@@ -258,8 +258,6 @@ struct LeafLanes {
     geo: SliceSphere,
     /// Entry bound `|c| − r` (minus infinity without occlusion).
     key: f64,
-    /// The hits' tie-break order ([`hit_order`]).
-    order: u64,
 }
 
 impl LeafLanes {
@@ -292,7 +290,6 @@ impl LeafLanes {
                 c_sun: c.dot(sun),
             },
             key,
-            order: hit_order(ci, s.index),
         }
     }
 
@@ -471,12 +468,7 @@ impl LeafLanes {
             return;
         }
         stats.hits_computed += 1;
-        let hit = Hit {
-            entry,
-            order: self.order,
-            transmittance,
-            cos_sun,
-        };
+        let hit = Hit::new(entry, transmittance, cos_sun);
         px.insert(cl, row, hit);
     }
 

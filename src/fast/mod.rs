@@ -61,7 +61,7 @@
 //! - `target`: the band's pixels of the frame buffer.
 
 use crate::camera::{lane_run, ColumnSlice, Projection, ROW_LANES};
-use crate::composite::{hit_order, sort_hits, FrameBuffer, Hit, PixelAccumulator};
+use crate::composite::{sort_hits, FrameBuffer, Hit, PixelAccumulator};
 use crate::cpu::Isa;
 use crate::lanes::{self, BaselineTests, RunTests, SliceSphere};
 use crate::model::Sphere;
@@ -594,12 +594,7 @@ mod tests {
         fresh.start_band(columns, h);
         let mut left = BandScratch::default();
         left.start_band(columns, h);
-        let hit = Hit {
-            entry: 1.0,
-            order: 7,
-            transmittance: 0.5,
-            cos_sun: 0.0,
-        };
+        let hit = Hit::new(1.0, 0.5, 0.0);
         for px in [0, 5, h + ROW_LANES + 3] {
             left.hits[px].push(hit);
             left.saturation[px] = 1.0;

@@ -257,14 +257,18 @@ impl<L: RunTests> BandPixels<'_, L> {
             for h in list.iter() {
                 let before = h.before(&hit);
                 at += before as usize;
-                t *= if before { h.transmittance } else { 1.0 };
+                t *= if before {
+                    f64::from(h.transmittance)
+                } else {
+                    1.0
+                };
             }
-            t *= hit.transmittance;
+            t *= f64::from(hit.transmittance);
             // The new saturating hit: this one, or one of those behind it
             // (the old last one at the latest, as Π only fell).
             let mut keep = at;
             while t > self.cut_below && keep < list.len() {
-                t *= list[keep].transmittance;
+                t *= f64::from(list[keep].transmittance);
                 keep += 1;
             }
             if t <= self.cut_below {
@@ -282,7 +286,7 @@ impl<L: RunTests> BandPixels<'_, L> {
             return;
         }
         list.push(hit);
-        self.product[px] *= hit.transmittance;
+        self.product[px] *= f64::from(hit.transmittance);
         if self.product[px] > self.cut_below {
             return;
         }
@@ -292,7 +296,7 @@ impl<L: RunTests> BandPixels<'_, L> {
         let mut t = 1.0;
         let mut above = 0;
         for h in list.iter() {
-            t *= h.transmittance;
+            t *= f64::from(h.transmittance);
             above += (t > self.cut_below) as usize;
         }
         if above == list.len() {
