@@ -458,8 +458,12 @@ pub const RANK_SORT_MAX: usize = 32;
 /// Sorts a list of at most [`RANK_SORT_MAX`] hits whose entries are all
 /// distinct, without a branch on the entries: each hit's place is the
 /// number of entries smaller than its own, counted over a fixed square of
-/// compares (8 × 8 for up to 8 hits, then 16, 24 and 32; the padding's entries
-/// are +∞, never smaller than a real one), and every hit is then moved
+/// compares (4 × 4 for up to 4 hits, 8 × 8 up to 8, then 16, 24 and 32;
+/// the padding's entries are +∞, never smaller than a real one; the
+/// square of 4, one AVX register a row, took level 6 from 88 M to 87 M
+/// instructions a frame and level 8 from 213 M to 210 M, and read 0.993
+/// at level 6 by trial, 150 pairs, even at levels 8 and 10: session 23),
+/// and every hit is then moved
 /// once to its place. The insertion sort branches on every compare, and
 /// on the nearly sorted lists the early exit sees (table1 level 6: 5 hits,
 /// 1.9 moves; level 8: 8.6 hits, 6.6 moves) its loop exits mispredict
@@ -470,7 +474,8 @@ pub const RANK_SORT_MAX: usize = 32;
 #[inline(always)]
 pub fn sort_by_rank(list: &mut [Hit]) -> bool {
     match list.len() {
-        0..=8 => rank_sort::<8>(list),
+        0..=4 => rank_sort::<4>(list),
+        5..=8 => rank_sort::<8>(list),
         9..=16 => rank_sort::<16>(list),
         17..=24 => rank_sort::<24>(list),
         25..=RANK_SORT_MAX => rank_sort::<RANK_SORT_MAX>(list),
