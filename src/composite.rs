@@ -8,12 +8,14 @@
 /// Sixteen bytes, four to a cache line. The fast renderer's per-pixel
 /// lists are most of a band's memory: with 32-byte hits (every field 64
 /// bits wide, and a sphere index for the tie-break) a band's lists
-/// outgrew the L2 cache, and table1 level 6 on one thread took 420 k
-/// simulated L2 misses a frame (cachegrind, 512 KiB of L2), 269 k with
-/// 16-byte ones. Interleaved against the 32-byte hits on this shared host
-/// (session 23, fastest frames of 16–20 rounds): 1920×1080 0.85, level 8
-/// on two threads 0.91 and on one 0.99, level 10 exact and level 6 0.995,
-/// LOD even: the busier the host, the more it pays.
+/// outgrew the L2 cache, and table1 level 6 on one thread took 421 k
+/// simulated L2 misses a frame (cachegrind, 512 KiB of L2), 268 k with
+/// 16-byte ones (level 8 729 k → 505 k, 1920×1080 4.05 M → 2.61 M).
+/// Interleaved against the 32-byte hits on this shared host while it was
+/// busy (session 23, fastest frames of 16 rounds): level 6 0.91,
+/// level 8 0.97 (two threads) and 0.94 (one), level 10 exact 0.95, LOD
+/// 0.95, 1920×1080 0.90; about 0.99 at quiet moments. The instructions
+/// are the same; the busier the host, the more it pays.
 ///
 /// The entry stays an f64: both renderers order hits by it, and they
 /// compute it by different arithmetic (slices against 3D rays), so a
@@ -459,15 +461,15 @@ pub const RANK_SORT_MAX: usize = 32;
 /// distinct, without a branch on the entries: each hit's place is the
 /// number of entries smaller than its own, counted over a fixed square of
 /// compares (4 × 4 for up to 4 hits, 8 × 8 up to 8, then 16, 24 and 32;
-/// the padding's entries are +∞, never smaller than a real one; the
-/// square of 4, one AVX register a row, took level 6 from 88 M to 87 M
-/// instructions a frame and level 8 from 213 M to 210 M, and read 0.993
-/// at level 6 by trial, 150 pairs, even at levels 8 and 10: session 23),
-/// and every hit is then moved
-/// once to its place. The insertion sort branches on every compare, and
-/// on the nearly sorted lists the early exit sees (table1 level 6: 5 hits,
-/// 1.9 moves; level 8: 8.6 hits, 6.6 moves) its loop exits mispredict
-/// about every other hit. Returns false, leaving the list untouched, when
+/// the padding's entries are +∞, never smaller than a real one), and
+/// every hit is then moved once to its place. (The square of 4, one AVX
+/// register a row, took table1 level 6 from 88 M to 87 M instructions a
+/// frame and level 8 from 213 M to 210 M, and read 0.993 at level 6 by
+/// trial, 150 pairs, even at levels 8 and 10: session 23; lists of up to
+/// four had taken the square of 8.) The insertion sort branches on every
+/// compare, and on the nearly sorted lists the early exit sees (table1
+/// level 6: 5 hits, 1.9 moves; level 8: 8.6 hits, 6.6 moves) its loop
+/// exits mispredict about every other hit. Returns false, leaving the list untouched, when
 /// two entries are equal (the eye inside several spheres: the tie-break
 /// of [`Hit::before`] decides) or the list is longer: equal entries
 /// share a place, which is detected.
@@ -553,8 +555,8 @@ fn insertion_sort(list: &mut [Hit]) {
 }
 
 /// Composites a list of hits (any order) into one pixel: sort into
-/// compositing order ([`Hit::before`]), then add front to back until the early exit. Returns the pixel and
-/// how many hits were composited.
+/// compositing order ([`Hit::before`]), then add front to back until the
+/// early exit. Returns the pixel and how many hits were composited.
 pub fn composite_sorted(
     hits: &mut [Hit],
     shading: &crate::scene::Shading,
@@ -737,8 +739,8 @@ mod tests {
     /// gives the order of a plain stable sort by [`Hit::cmp_order`], on
     /// lists of every length up to 40 with distinct entries, with ties
     /// (several at 0, the eye inside; equal sun cosines among them, so
-    /// that the transmittance decides), sorted, reversed and shuffled; and the
-    /// rank sort declines exactly the lists with a tie.
+    /// that the transmittance decides), sorted, reversed and shuffled;
+    /// and the rank sort declines exactly the lists with a tie.
     #[test]
     fn sort_hits_orders_by_entry_then_values() {
         let mut next = crate::xorshift(0x9e37_79b9_7f4a_7c15);
