@@ -417,9 +417,10 @@ pub struct HitPair {
 
 /// Seed steps 5–6 for one row of a [`SliceSphere`]: `(entry, T', cos_sun)`
 /// by the stable chord ([`crate::composite::chord`]) and
-/// [`crate::composite::make_hit`]'s arithmetic, the sun cosine at the
-/// entry point; `None` when the ray misses or the sphere is behind the eye.
-/// The reference of [`hit_pair`].
+/// [`crate::composite::hit_transmittance`], the sun cosine at the entry
+/// point, all in f64 (the hit rounds `T'` and the cosine when it is made,
+/// [`crate::composite::Hit::new`]); `None` when the ray misses or the
+/// sphere is behind the eye. The reference of [`hit_pair`].
 #[inline(always)]
 pub fn hit_row(s: &SliceSphere, cg: f64, sg: f64) -> Option<(f64, f64, f64)> {
     // Nearest-approach distance and in-slice offset of the centre.
