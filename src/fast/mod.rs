@@ -102,15 +102,22 @@ pub struct FastOptions {
 }
 
 /// Pixels a band of [`band_width_for`] holds at most.
-pub const BAND_PIXELS: u32 = 18_000;
+pub const BAND_PIXELS: u32 = 19_200;
 
 /// The default band width for an image `height` rows tall: the widest
 /// multiple of 8 columns whose band holds at most [`BAND_PIXELS`] pixels
-/// (8 at the least, 64 at the most): 24 columns at 600 rows, 16 at 1080.
+/// (8 at the least, 64 at the most): 32 columns at 600 rows, 16 at 1080.
 ///
 /// A band's per-pixel state (list header, saturation depth, product: 40
 /// bytes a pixel, and the lists' hits) is what its thread works in; kept
-/// near the L2 cache's size, it stays there. Table1, measured within one
+/// near the L2 cache's size, it stays there. The budget was 18,000 pixels
+/// (24 columns at 600 rows) until session 23 halved the hits: with
+/// 16-byte hits, 32 columns at 600 rows read, interleaved against 24
+/// (`render.band_width` wrappers, 12–20 rounds, session 23), level 8
+/// 0.979–0.983 (one thread) and 0.978–0.987 (two), level 6 0.998–1.007,
+/// level 10 exact 0.992–1.025, LOD 0.983 and 1.056 in two runs; 28
+/// columns level 8 0.985–1.001; at 1080 rows 24 columns read 1.044
+/// against 16 (two threads). Table1, measured within one
 /// process frame by frame (`bench --trial-pairs`, BENCHMARKS.md "Session
 /// 11"; ratios to 32 columns, the fixed width until then): 1920×1080 at 16
 /// columns 0.91 (one thread) and 0.93 (two), at 12 and 14 no better than
@@ -566,13 +573,13 @@ mod tests {
     use super::*;
 
     /// The default band width: multiples of 8 columns under the pixel
-    /// budget, 24 at 600 rows and 16 at 1080, 8 for the tallest images
+    /// budget, 32 at 600 rows and 16 at 1080, 8 for the tallest images
     /// and 64 for the flattest.
     #[test]
     fn band_width_follows_the_image_height() {
-        assert_eq!(band_width_for(600), 24);
+        assert_eq!(band_width_for(600), 32);
         assert_eq!(band_width_for(1080), 16);
-        assert_eq!(band_width_for(480), 32);
+        assert_eq!(band_width_for(480), 40);
         assert_eq!(band_width_for(16384), 8);
         assert_eq!(band_width_for(1), 64);
         assert_eq!(band_width_for(0), 64);
