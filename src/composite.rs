@@ -91,7 +91,10 @@ impl Hit {
     }
 
     /// [`Self::before`] as an [`Ordering`](std::cmp::Ordering), for the
-    /// library's sorts: the entries in IEEE total order, then the tie-break.
+    /// library's sorts: the entries in IEEE total order, then the
+    /// tie-break. The two orders agree on every entry [`chord`] makes
+    /// (never NaN, and +0 rather than −0 for the eye inside); total order
+    /// alone would also separate those.
     #[inline]
     pub fn cmp_order(&self, other: &Hit) -> std::cmp::Ordering {
         self.entry
