@@ -1,7 +1,9 @@
-//! Records the `-C target-cpu` the crate is compiled for (from cargo's
-//! `CARGO_ENCODED_RUSTFLAGS`, which `.cargo/config.toml` or `RUSTFLAGS`
-//! fill), so that `cloudslice bench` can say which build it measured
-//! ([`cloudslice::cpu::TARGET_CPU`]).
+//! Records the `-C target-cpu` the crate is compiled for, and whether it
+//! is compiled with a profile (`-C profile-use`, `scripts/pgo.sh`) or for
+//! one (`-C profile-generate`), from cargo's `CARGO_ENCODED_RUSTFLAGS`,
+//! which `.cargo/config.toml` or `RUSTFLAGS` fill, so that `cloudslice
+//! bench` can say which build it measured ([`cloudslice::cpu::TARGET_CPU`],
+//! [`cloudslice::cpu::PROFILE`]).
 
 fn main() {
     println!("cargo:rerun-if-env-changed=CARGO_ENCODED_RUSTFLAGS");
@@ -28,6 +30,32 @@ fn main() {
         }
     }
     println!("cargo:rustc-env=CLOUDSLICE_TARGET_CPU={cpu}");
+    let profile = profile_guidance(flags.split('\u{1f}'));
+    println!("cargo:rustc-env=CLOUDSLICE_PROFILE={profile}");
+}
+
+/// How `flags` use profile-guided optimisation: `profile-guided` with `-C
+/// profile-use=…`, `instrumented` with `-C profile-generate[=…]`, else
+/// `none` (either spelling of `-C`, the last such flag winning).
+pub(crate) fn profile_guidance<'a>(flags: impl Iterator<Item = &'a str>) -> &'static str {
+    let mut found = "none";
+    let mut after_c = false;
+    for flag in flags {
+        let option = if after_c {
+            Some(flag)
+        } else {
+            flag.strip_prefix("-C").filter(|rest| !rest.is_empty())
+        };
+        after_c = flag == "-C";
+        match option {
+            Some(o) if o.starts_with("profile-use=") => found = "profile-guided",
+            Some(o) if o == "profile-generate" || o.starts_with("profile-generate=") => {
+                found = "instrumented"
+            }
+            _ => {}
+        }
+    }
+    found
 }
 
 /// The value of the last `-C target-cpu=…` (or `-Ctarget-cpu=…`) among

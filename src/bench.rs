@@ -107,6 +107,9 @@ pub struct Measurement {
     pub cpu: String,
     /// The CPU the binary was compiled for ([`crate::cpu::TARGET_CPU`]).
     pub target_cpu: &'static str,
+    /// Profile-guided optimisation of the binary: `none`,
+    /// `profile-guided` or `instrumented` ([`crate::cpu::PROFILE`]).
+    pub profile: &'static str,
     /// Level-of-detail fraction, if on.
     pub lod_pixel_fraction: Option<f64>,
     /// Median wall time of the runs, ms.
@@ -325,6 +328,7 @@ fn measure(
         isa: renderer.isa().build_name(),
         cpu: crate::cpu::description(),
         target_cpu: crate::cpu::TARGET_CPU,
+        profile: crate::cpu::PROFILE,
         lod_pixel_fraction: cfg.render.lod_pixel_fraction,
         median_ms: median(times.clone()),
         min_ms: times.iter().copied().fold(f64::INFINITY, f64::min),
@@ -405,9 +409,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     // stop the measurements or the JSON (`crate::stdout::ReportLines`).
     let mut out = ReportLines::default();
     out.line(format_args!(
-        "hot loops: {} build; compiled for target-cpu {}; cpu: {}",
+        "hot loops: {} build; compiled for target-cpu {}, profile guidance {}; cpu: {}",
         args.isa.build_name(),
         crate::cpu::TARGET_CPU,
+        crate::cpu::PROFILE,
         crate::cpu::description()
     ));
     let loaded = args.config.load()?;

@@ -33,6 +33,15 @@ pub fn has_x86_64_v3() -> bool {
 /// "Session 21" for what the target CPU is worth).
 pub const TARGET_CPU: &str = env!("CLOUDSLICE_TARGET_CPU");
 
+/// Whether this crate was compiled with profile-guided optimisation, as
+/// `build.rs` read it from cargo's flags: `profile-guided` (`-C
+/// profile-use`, the build `scripts/pgo.sh` makes), `instrumented` (`-C
+/// profile-generate`, the build that records a profile, much slower) or
+/// `none` (a plain `cargo build --release`). The images are the same bit
+/// for bit in every build; only the code's layout and inlining differ
+/// (BENCHMARKS.md "Session 24").
+pub const PROFILE: &str = env!("CLOUDSLICE_PROFILE");
+
 /// The CPU's model name as the kernel reports it (`model name` in
 /// `/proc/cpuinfo`, what `lscpu` prints), with the number of logical
 /// CPUs this process may run on; `unknown` where there is no such file.
@@ -122,6 +131,33 @@ mod tests {
         );
         assert_eq!(read(&["-C", "opt-level=3", "--cfg", "target-cpu=x"]), None);
         assert_eq!(read(&[]), None);
+    }
+
+    /// Profile guidance is read from cargo's flags in both spellings, the
+    /// last such flag winning, and is `none` without one.
+    #[test]
+    fn profile_guidance_is_read_from_the_flags() {
+        let read = |flags: &[&str]| build_script::profile_guidance(flags.iter().copied());
+        assert_eq!(
+            read(&["-C", "profile-use=/tmp/p/merged.profdata"]),
+            "profile-guided"
+        );
+        assert_eq!(read(&["-Cprofile-use=x.profdata"]), "profile-guided");
+        assert_eq!(read(&["-Cprofile-generate=/tmp/p"]), "instrumented");
+        assert_eq!(read(&["-C", "profile-generate"]), "instrumented");
+        assert_eq!(
+            read(&[
+                "-Cprofile-generate=/tmp/p",
+                "-C",
+                "target-cpu=native",
+                "-Cprofile-use=a"
+            ]),
+            "profile-guided"
+        );
+        assert_eq!(read(&["-C", "target-cpu=native"]), "none");
+        assert_eq!(read(&["--cfg", "profile-use=x"]), "none");
+        assert_eq!(read(&[]), "none");
+        assert!(["none", "profile-guided", "instrumented"].contains(&PROFILE));
     }
 
     /// A crate compiled for the host has the host's features everywhere,

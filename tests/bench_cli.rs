@@ -59,6 +59,7 @@ fn bench_prints_table_and_writes_json() {
         "composite_share",
         "cpu",
         "target_cpu",
+        "profile",
     ] {
         assert!(rows.iter().all(|r| r.get(key).is_some()), "missing {key}");
     }
@@ -72,18 +73,22 @@ fn bench_prints_table_and_writes_json() {
         .iter()
         .all(|r| r["memory_probe_ns"].as_f64().unwrap() > 0.0));
     assert!(stdout.contains("host memory probe"), "{stdout}");
-    // The machine, and the CPU the binary was compiled for, are named in
-    // the first line and in every row.
+    // The machine, the CPU the binary was compiled for and its profile
+    // guidance are named in the first line and in every row.
     let cpu = cloudslice::cpu::description();
     let target = cloudslice::cpu::TARGET_CPU;
+    let profile = cloudslice::cpu::PROFILE;
     assert!(!target.is_empty());
     let first = stdout.lines().next().unwrap();
     assert!(
-        first.ends_with(&format!("compiled for target-cpu {target}; cpu: {cpu}")),
+        first.ends_with(&format!(
+            "compiled for target-cpu {target}, profile guidance {profile}; cpu: {cpu}"
+        )),
         "{stdout}"
     );
     assert!(rows.iter().all(|r| r["cpu"] == cpu.as_str()));
     assert!(rows.iter().all(|r| r["target_cpu"] == target));
+    assert!(rows.iter().all(|r| r["profile"] == profile));
     // Compositing is a share of the render: some, not all.
     assert!(rows.iter().all(|r| {
         let share = r["composite_share"].as_f64().unwrap();
