@@ -16,8 +16,10 @@
 #
 # The training set is `bench --preset realtime` (every scene of issue 4,
 # both renderers, with and without occlusion) and `bench` on the table1
-# levels 6 and 8 at one and two threads: the workload the real-time
-# figures measure, as PGO is meant to be trained. The images are the
+# levels 6, 8 and 10 at one and two threads: the workload the real-time
+# figures measure, as PGO is meant to be trained (without level 10 in the
+# second, level 10 exact read 1.02-1.04x the plain build's time; with it,
+# even). The images are the
 # same bit for bit as a plain release build's (PGO changes code layout,
 # inlining and branch order, never floating-point semantics;
 # this script checks it on the table1 frames at levels 6, 8 and 10
@@ -50,7 +52,7 @@ gen=target/pgo/gen/release/cloudslice
 
 echo "2/3 training runs" >&2
 "$gen" bench configs/table1.yaml --preset realtime --runs 2 >/dev/null 2>&1
-"$gen" bench configs/table1.yaml --levels 6,8 --threads 1,2 --algorithms fast --runs 3 \
+"$gen" bench configs/table1.yaml --levels 6,8,10 --threads 1,2 --algorithms fast --runs 3 \
   >/dev/null 2>&1
 "$profdata" merge -o "$data/merged.profdata" "$data"
 
