@@ -37,8 +37,13 @@ fn render(scene: &Scene, pose: CameraPose, t: f64, alg: Algorithm, threads: usiz
 
 /// Asserts SPEC section 5's tolerance and returns the covered share.
 fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> f64 {
-    let f = render(scene, pose, 0.0, Algorithm::Fast, threads);
-    let c = render(scene, pose, 0.0, Algorithm::Classic, threads);
+    assert_agree_at(scene, pose, 0.0, threads, what)
+}
+
+/// [`assert_agree`] at scene time `t`.
+fn assert_agree_at(scene: &Scene, pose: CameraPose, t: f64, threads: usize, what: &str) -> f64 {
+    let f = render(scene, pose, t, Algorithm::Fast, threads);
+    let c = render(scene, pose, t, Algorithm::Classic, threads);
     let mut covered = 0usize;
     for k in 0..f.rgba().len() {
         let (a, b) = (f.rgba()[k], c.rgba()[k]);
@@ -439,6 +444,49 @@ fn wide_isa_renders_the_baseline_image() {
                     "{alg:?} {isa:?} differs from the fast baseline (lod {lod:?})"
                 );
             }
+        }
+    }
+}
+
+/// The default flight 3.7 s in, where the eye is inside many leaf spheres
+/// at once (21 at 800×600): every ray enters each of them at 0, so their
+/// hits tie on entry and are ordered by sun cosine (`Hit::before`), in
+/// lists that saturate at entry 0, and the hits that come later tie the
+/// saturation depth (328 k such stores at 160×120). The fast image is the
+/// classic one, and occlusion changes no bit of it. (A tied hit that
+/// composites after the saturating one used to be kept in the list; here
+/// a later hit in front always cut it off again, so this frame could not
+/// show it: `fast::pixels`' `saturated_lists_keep_only_what_composites`
+/// does.)
+#[test]
+fn eye_inside_many_leaf_spheres() {
+    for visibility in [100.0, 5.0] {
+        let sets = [
+            "image.width=160".to_string(),
+            "image.height=120".to_string(),
+            format!("cloud.visibility={visibility}"),
+        ];
+        let cfg =
+            cloudslice::config::parse(cloudslice::config::DEFAULT_YAML, "default", &sets).unwrap();
+        let path = cloudslice::path::FlightPath::new(&cfg.path, &cfg.camera).unwrap();
+        let s = cfg.scene();
+        for t in [3.7, 3.73] {
+            let pose = path.pose_at(t);
+            let what = format!("default flight at {t} s, visibility {visibility} m");
+            let cov = assert_agree_at(&s, pose, t, 2, &what);
+            assert_eq!(cov, 1.0, "inside a sphere every ray meets it");
+            let frame = s.frame(pose, t);
+            let [full, culled] = [false, true].map(|occlusion| {
+                Renderer::new(Algorithm::Fast, 2)
+                    .unwrap()
+                    .with_fast_options(cloudslice::fast::FastOptions {
+                        band_width: None,
+                        occlusion,
+                    })
+                    .render(&frame)
+                    .0
+            });
+            assert!(culled == full, "{what}: occlusion changed the image");
         }
     }
 }

@@ -263,6 +263,14 @@ impl<L: RunTests> BandPixels<'_, L> {
                     1.0
                 };
             }
+            if at == list.len() {
+                // After the saturating hit: its entry ties the saturation
+                // depth, and `Hit::before`'s tie-break puts it behind the
+                // hit at which compositing stops (the eye inside several
+                // spheres, every ray entering them at 0). Kept, it would be
+                // composited past the early exit (found in session 24).
+                return;
+            }
             t *= f64::from(hit.transmittance);
             // The new saturating hit: this one, or one of those behind it
             // (the old last one at the latest, as Π only fell).
@@ -321,4 +329,66 @@ fn insert_by_swaps(list: &mut Vec<Hit>, at: usize, hit: Hit) {
         std::mem::swap(h, &mut carry);
     }
     list.push(carry);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pixel's list saturates at the hit whose sorted prefix product
+    /// first reaches the cut, and keeps only what compositing will use:
+    /// a hit in front re-cuts it, and a hit that ties the saturating one
+    /// on entry but composites after it (`Hit::before`'s tie-break) is
+    /// not kept, as compositing would stop before it.
+    #[test]
+    fn saturated_lists_keep_only_what_composites() {
+        let mut scratch = BandScratch::default();
+        let layout = scratch.start_band(1, 8);
+        let mut batch = vec![PendingHit::default(); BATCH];
+        let mut px = BandPixels {
+            tests: BaselineTests,
+            hits: &mut scratch.hits[..layout.pixels],
+            saturation: &mut scratch.saturation[..layout.pixels],
+            product: &mut scratch.product[..layout.pixels],
+            block_max: &mut scratch.block_max,
+            blocks: layout.blocks,
+            touched: &mut scratch.touched,
+            stride: layout.stride,
+            words: layout.words,
+            cut_below: 0.2,
+            occlusion: true,
+            batch: HitBatch {
+                hits: &mut batch,
+                len: 0,
+            },
+        };
+        let (near, far) = (Hit::new(1.0, 0.5, 0.1), Hit::new(2.0, 0.25, 0.1));
+        px.insert(0, 3, far);
+        assert_eq!(px.saturation[3], f64::INFINITY, "0.25 is above the cut");
+        px.insert(0, 3, near);
+        // 0.5 · 0.25 ≤ 0.2 at `far`.
+        assert_eq!(px.saturation[3], 2.0);
+        assert_eq!(px.hits[3], [near, far]);
+        // Tied with `far` on entry, after it by sun cosine: never composited.
+        let tied_after = Hit::new(2.0, 0.5, 0.9);
+        assert!(far.before(&tied_after));
+        px.insert(0, 3, tied_after);
+        assert_eq!(
+            px.hits[3],
+            [near, far],
+            "a hit behind the saturating one kept"
+        );
+        assert_eq!(px.saturation[3], 2.0);
+        // Tied with `far`, before it by sun cosine: it saturates first.
+        let tied_before = Hit::new(2.0, 0.25, -0.5);
+        assert!(tied_before.before(&far));
+        px.insert(0, 3, tied_before);
+        assert_eq!(px.hits[3], [near, tied_before]);
+        assert_eq!(px.saturation[3], 2.0);
+        // In front of everything: the cut moves forward.
+        let front = Hit::new(0.5, 0.1, 0.0);
+        px.insert(0, 3, front);
+        assert_eq!(px.hits[3], [front]);
+        assert_eq!(px.saturation[3], 0.5);
+    }
 }
