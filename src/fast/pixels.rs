@@ -248,6 +248,15 @@ impl<L: RunTests> BandPixels<'_, L> {
         }
         if saturation != f64::INFINITY {
             // Saturated lists are sorted and end at their saturating hit.
+            // A hit that ties its entry (the saturation depth) but
+            // composites after it (`Hit::before`'s tie-break; the eye
+            // inside several spheres, every ray entering them at 0) is
+            // never reached: compositing stops at the saturating hit.
+            // Kept, it was composited past the early exit (found in
+            // session 24); told by the last hit alone, it costs no scan.
+            if list.last().is_some_and(|last| last.before(&hit)) {
+                return;
+            }
             // One pass: the hit's place (after every hit before it,
             // counted without an early exit) and the product of the hits
             // in front of it, in compositing order (times 1 for the rest:
@@ -262,14 +271,6 @@ impl<L: RunTests> BandPixels<'_, L> {
                 } else {
                     1.0
                 };
-            }
-            if at == list.len() {
-                // After the saturating hit: its entry ties the saturation
-                // depth, and `Hit::before`'s tie-break puts it behind the
-                // hit at which compositing stops (the eye inside several
-                // spheres, every ray entering them at 0). Kept, it would be
-                // composited past the early exit (found in session 24).
-                return;
             }
             t *= f64::from(hit.transmittance);
             // The new saturating hit: this one, or one of those behind it
