@@ -38,41 +38,37 @@ fn main() {
 /// profile-use=…`, `instrumented` with `-C profile-generate[=…]`, else
 /// `none` (either spelling of `-C`, the last such flag winning).
 pub(crate) fn profile_guidance<'a>(flags: impl Iterator<Item = &'a str>) -> &'static str {
-    let mut found = "none";
-    let mut after_c = false;
-    for flag in flags {
-        let option = if after_c {
-            Some(flag)
+    codegen_options(flags).fold("none", |found, option| {
+        if option.starts_with("profile-use=") {
+            "profile-guided"
+        } else if option == "profile-generate" || option.starts_with("profile-generate=") {
+            "instrumented"
         } else {
-            flag.strip_prefix("-C").filter(|rest| !rest.is_empty())
-        };
-        after_c = flag == "-C";
-        match option {
-            Some(o) if o.starts_with("profile-use=") => found = "profile-guided",
-            Some(o) if o == "profile-generate" || o.starts_with("profile-generate=") => {
-                found = "instrumented"
-            }
-            _ => {}
+            found
         }
-    }
-    found
+    })
 }
 
 /// The value of the last `-C target-cpu=…` (or `-Ctarget-cpu=…`) among
 /// `flags`, as rustc takes the last one given.
 pub(crate) fn target_cpu<'a>(flags: impl Iterator<Item = &'a str>) -> Option<String> {
-    let mut found = None;
+    codegen_options(flags)
+        .filter_map(|option| option.strip_prefix("target-cpu="))
+        .last()
+        .map(str::to_string)
+}
+
+/// The codegen options among `flags`, in order: what follows each `-C`,
+/// given as one flag (`-Cname=value`) or two (`-C`, `name=value`).
+fn codegen_options<'a>(flags: impl Iterator<Item = &'a str>) -> impl Iterator<Item = &'a str> {
     let mut after_c = false;
-    for flag in flags {
+    flags.filter_map(move |flag| {
         let option = if after_c {
             Some(flag)
         } else {
             flag.strip_prefix("-C").filter(|rest| !rest.is_empty())
         };
         after_c = flag == "-C";
-        if let Some(cpu) = option.and_then(|o| o.strip_prefix("target-cpu=")) {
-            found = Some(cpu.to_string());
-        }
-    }
-    found
+        option
+    })
 }

@@ -259,23 +259,7 @@ mod tests {
         let mut scratch = BandScratch::default();
         let layout = scratch.start_band(columns, h);
         let mut batch = vec![PendingHit::default(); BATCH];
-        let mut px = BandPixels {
-            tests: BaselineTests,
-            hits: &mut scratch.hits[..layout.pixels],
-            saturation: &mut scratch.saturation[..layout.pixels],
-            product: &mut scratch.product[..layout.pixels],
-            block_max: &mut scratch.block_max,
-            blocks: layout.blocks,
-            touched: &mut scratch.touched,
-            stride: layout.stride,
-            words: layout.words,
-            cut_below: 0.2,
-            occlusion: true,
-            batch: HitBatch {
-                hits: &mut batch,
-                len: 0,
-            },
-        };
+        let mut px = BandPixels::over(&mut scratch, layout, &mut batch, 0.2);
         // Block `b` of column `cl`: its rows' saturation depths.
         let stride = layout.stride;
         fn block_rows(saturation: &[f64], stride: usize, cl: usize, b: usize) -> &[f64] {

@@ -333,6 +333,37 @@ fn insert_by_swaps(list: &mut Vec<Hit>, at: usize, hit: Hit) {
 }
 
 #[cfg(test)]
+impl<'a> BandPixels<'a, BaselineTests> {
+    /// The pixels of a band that `scratch.start_band` has just laid out
+    /// (`layout`), with the baseline tests, occlusion on, lists cut at
+    /// `cut_below`, and `batch` for the hit batch: the unit tests' band.
+    pub(super) fn over(
+        scratch: &'a mut BandScratch,
+        layout: BandLayout,
+        batch: &'a mut [PendingHit],
+        cut_below: f64,
+    ) -> Self {
+        BandPixels {
+            tests: BaselineTests,
+            hits: &mut scratch.hits[..layout.pixels],
+            saturation: &mut scratch.saturation[..layout.pixels],
+            product: &mut scratch.product[..layout.pixels],
+            block_max: &mut scratch.block_max,
+            blocks: layout.blocks,
+            touched: &mut scratch.touched,
+            stride: layout.stride,
+            words: layout.words,
+            cut_below,
+            occlusion: true,
+            batch: HitBatch {
+                hits: batch,
+                len: 0,
+            },
+        }
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
 
@@ -346,23 +377,7 @@ mod tests {
         let mut scratch = BandScratch::default();
         let layout = scratch.start_band(1, 8);
         let mut batch = vec![PendingHit::default(); BATCH];
-        let mut px = BandPixels {
-            tests: BaselineTests,
-            hits: &mut scratch.hits[..layout.pixels],
-            saturation: &mut scratch.saturation[..layout.pixels],
-            product: &mut scratch.product[..layout.pixels],
-            block_max: &mut scratch.block_max,
-            blocks: layout.blocks,
-            touched: &mut scratch.touched,
-            stride: layout.stride,
-            words: layout.words,
-            cut_below: 0.2,
-            occlusion: true,
-            batch: HitBatch {
-                hits: &mut batch,
-                len: 0,
-            },
-        };
+        let mut px = BandPixels::over(&mut scratch, layout, &mut batch, 0.2);
         let (near, far) = (Hit::new(1.0, 0.5, 0.1), Hit::new(2.0, 0.25, 0.1));
         px.insert(0, 3, far);
         assert_eq!(px.saturation[3], f64::INFINITY, "0.25 is above the cut");
