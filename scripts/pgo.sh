@@ -32,7 +32,9 @@ cd "$(dirname "$0")/.."
 
 sysroot=$(rustc --print sysroot)
 host=$(rustc -vV | sed -n 's/^host: //p')
-profdata="$sysroot/lib/rustlib/$host/bin/llvm-profdata"
+# LLVM_PROFDATA may name another llvm-profdata of rustc's LLVM version
+# (`rustc -vV` says which) where rustup cannot fetch its component.
+profdata=${LLVM_PROFDATA:-"$sysroot/lib/rustlib/$host/bin/llvm-profdata"}
 if [ ! -x "$profdata" ]; then
   echo "installing rustup's llvm-tools (llvm-profdata)" >&2
   rustup component add llvm-tools >&2
