@@ -452,12 +452,12 @@ fn wide_isa_renders_the_baseline_image() {
 /// at once (21 at 800×600): every ray enters each of them at 0, so their
 /// hits tie on entry and are ordered by sun cosine (`Hit::before`), in
 /// lists that saturate at entry 0, and the hits that come later tie the
-/// saturation depth (328 k such stores at 160×120). The fast image is the
-/// classic one, and occlusion changes no bit of it. (A tied hit that
-/// composites after the saturating one used to be kept in the list; here
-/// a later hit in front always cut it off again, so this frame could not
-/// show it: `fast::pixels`' `saturated_lists_keep_only_what_composites`
-/// does.)
+/// saturation depth (328 k such stores in the two frames at 100 m). The
+/// fast image is the classic one, and occlusion changes no bit of it. (A
+/// tied hit that composites after the saturating one used to be kept in
+/// the list; here a later hit in front always cut it off again, so these
+/// frames could not show it: `fast::pixels`'
+/// `saturated_lists_keep_only_what_composites` does.)
 #[test]
 fn eye_inside_many_leaf_spheres() {
     for visibility in [100.0, 5.0] {
