@@ -35,6 +35,17 @@ fn render(scene: &Scene, pose: CameraPose, t: f64, alg: Algorithm, threads: usiz
     r.render(&scene.frame(pose, t)).0
 }
 
+/// The fast renderer on `threads` threads with bands `band_width` columns
+/// wide (`None`: the default for the image height) and occlusion on or off.
+fn fast_renderer(threads: usize, band_width: Option<u32>, occlusion: bool) -> Renderer {
+    Renderer::new(Algorithm::Fast, threads)
+        .unwrap()
+        .with_fast_options(cloudslice::fast::FastOptions {
+            band_width,
+            occlusion,
+        })
+}
+
 /// Asserts SPEC section 5's tolerance and returns the covered share.
 fn assert_agree(scene: &Scene, pose: CameraPose, threads: usize, what: &str) -> f64 {
     assert_agree_at(scene, pose, 0.0, threads, what)
@@ -257,20 +268,13 @@ fn deterministic_across_runs_and_threads() {
 /// frame of computing and sorting every hit.
 #[test]
 fn occlusion_is_exact() {
-    use cloudslice::fast::FastOptions;
     let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(6)], 0.2);
     let inside = CameraPose::from_attitude(DVec3::new(50.0, 100.0, -200.0), 30.0, 5.0, 0.0);
     for pose in [table1_pose(), inside] {
         let frame = s.frame(pose, 0.0);
         let mut images = Vec::new();
         for (occlusion, band_width) in [(false, 16), (true, 16), (true, 5), (true, 160)] {
-            let r = Renderer::new(Algorithm::Fast, 2)
-                .unwrap()
-                .with_fast_options(FastOptions {
-                    band_width: Some(band_width),
-                    occlusion,
-                });
-            let (fb, stats) = r.render(&frame);
+            let (fb, stats) = fast_renderer(2, Some(band_width), occlusion).render(&frame);
             images.push((fb, stats));
         }
         let (reference, full) = &images[0];
@@ -311,17 +315,11 @@ fn render_into_overwrites_every_pixel() {
 /// clear; this is what would show a pixel wrongly taken as clear.
 #[test]
 fn reused_buffer_follows_the_frames() {
-    use cloudslice::fast::FastOptions;
     let s = scene(ProjectionKind::Pinhole, 160, 130, vec![cloud(5)], 0.2);
     let here = s.frame(table1_pose(), 0.0);
     let there = s.frame(other_pose(), 0.0);
     let fast = Renderer::new(Algorithm::Fast, 2).unwrap();
-    let narrow = Renderer::new(Algorithm::Fast, 2)
-        .unwrap()
-        .with_fast_options(FastOptions {
-            band_width: Some(8),
-            occlusion: true,
-        });
+    let narrow = fast_renderer(2, Some(8), true);
     let classic = Renderer::new(Algorithm::Classic, 2).unwrap();
     let (fresh_here, _) = fast.render(&here);
     let (fresh_there, _) = fast.render(&there);
@@ -371,16 +369,10 @@ fn one_renderer_across_image_sizes() {
 /// with history (of this frame or another) gives the same bits as a new one.
 #[test]
 fn band_schedule_never_changes_the_image() {
-    use cloudslice::fast::FastOptions;
     let s = scene(ProjectionKind::Pinhole, 160, 120, vec![cloud(6)], 0.2);
     let frame = s.frame(table1_pose(), 0.0);
     let other = s.frame(other_pose(), 0.0);
-    let r = Renderer::new(Algorithm::Fast, 3)
-        .unwrap()
-        .with_fast_options(FastOptions {
-            band_width: Some(8),
-            occlusion: true,
-        });
+    let r = fast_renderer(3, Some(8), true);
     let (first, _) = r.render(&frame);
     let (again, _) = r.render(&frame);
     r.render(&other);
@@ -476,16 +468,8 @@ fn eye_inside_many_leaf_spheres() {
             let cov = assert_agree_at(&s, pose, t, 2, &what);
             assert_eq!(cov, 1.0, "inside a sphere every ray meets it");
             let frame = s.frame(pose, t);
-            let [full, culled] = [false, true].map(|occlusion| {
-                Renderer::new(Algorithm::Fast, 2)
-                    .unwrap()
-                    .with_fast_options(cloudslice::fast::FastOptions {
-                        band_width: None,
-                        occlusion,
-                    })
-                    .render(&frame)
-                    .0
-            });
+            let [full, culled] =
+                [false, true].map(|occlusion| fast_renderer(2, None, occlusion).render(&frame).0);
             assert!(culled == full, "{what}: occlusion changed the image");
         }
     }
