@@ -472,10 +472,10 @@ pub const RANK_SORT_MAX: usize = 32;
 /// four had taken the square of 8.) The insertion sort branches on every
 /// compare, and on the nearly sorted lists the early exit sees (table1
 /// level 6: 5 hits, 1.9 moves; level 8: 8.6 hits, 6.6 moves) its loop
-/// exits mispredict about every other hit. Returns false, leaving the list untouched, when
-/// two entries are equal (the eye inside several spheres: the tie-break
-/// of [`Hit::before`] decides) or the list is longer: equal entries
-/// share a place, which is detected.
+/// exits mispredict about every other hit. Returns false, leaving the
+/// list untouched, when two entries are equal (the eye inside several
+/// spheres: the tie-break of [`Hit::before`] decides) or the list is
+/// longer: equal entries share a place, which is detected.
 #[inline(always)]
 pub fn sort_by_rank(list: &mut [Hit]) -> bool {
     match list.len() {
