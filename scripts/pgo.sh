@@ -19,14 +19,13 @@
 # levels 6, 8 and 10 at one and two threads: the workload the real-time
 # figures measure, as PGO is meant to be trained (without level 10 in the
 # second, level 10 exact read 1.02-1.04x the plain build's time; with it,
-# even). The images are the
-# same bit for bit as a plain release build's (PGO changes code layout,
-# inlining and branch order, never floating-point semantics;
-# this script checks it on the table1 frames at levels 6, 8 and 10
-# against target/release's); `cloudslice bench` names the build it
-# measured in its first line ("profile guidance profile-guided") and in
-# the JSON's `profile`. BENCHMARKS.md "Session 24" measures it against the
-# plain build.
+# even). The images are the same bit for bit as a plain release build's
+# (PGO changes code layout, inlining and branch order, never
+# floating-point semantics; this script checks it on the table1 frames at
+# levels 6, 8 and 10 against target/release's); `cloudslice bench` names
+# the build it measured in its first line ("profile guidance
+# profile-guided") and in the JSON's `profile`. BENCHMARKS.md "Session 24"
+# measures it against the plain build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
