@@ -445,7 +445,9 @@ fn wide_isa_renders_the_baseline_image() {
 /// hits tie on entry and are ordered by sun cosine (`Hit::before`), in
 /// lists that saturate at entry 0, and the hits that come later tie the
 /// saturation depth (328 k such stores in the two frames at 100 m). The
-/// fast image is the classic one, and occlusion changes no bit of it. (A
+/// fast image is the classic one, occlusion changes no bit of it, and
+/// without occlusion the fast renderer stores the classic one's hits, no
+/// leaf twice (those holding the eye are queued before the descent). (A
 /// tied hit that composites after the saturating one used to be kept in
 /// the list; here a later hit in front always cut it off again, so these
 /// frames could not show it: `fast::pixels`'
@@ -468,9 +470,17 @@ fn eye_inside_many_leaf_spheres() {
             let cov = assert_agree_at(&s, pose, t, 2, &what);
             assert_eq!(cov, 1.0, "inside a sphere every ray meets it");
             let frame = s.frame(pose, t);
-            let [full, culled] =
-                [false, true].map(|occlusion| fast_renderer(2, None, occlusion).render(&frame).0);
+            let [(full, all), (culled, _)] =
+                [false, true].map(|occlusion| fast_renderer(2, None, occlusion).render(&frame));
             assert!(culled == full, "{what}: occlusion changed the image");
+            // Each leaf rendered once, those holding the eye (queued before
+            // the descent, `fast::eye`) included: without occlusion every
+            // chord is stored, the classic renderer's count.
+            let classic = Renderer::new(Algorithm::Classic, 2)
+                .unwrap()
+                .render(&frame)
+                .1;
+            assert_eq!(all.hits_computed, classic.hits_computed, "{what}");
         }
     }
 }

@@ -72,12 +72,14 @@ use std::cmp::Reverse;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 mod cull;
+mod eye;
 mod leaf;
 mod pixels;
 mod queue;
 mod target;
 
 use cull::*;
+use eye::*;
 use leaf::*;
 use pixels::*;
 use queue::*;
@@ -207,8 +209,11 @@ pub fn render_into(
             .map(|&b| (b, targets[b].take().expect("each band once")))
             .collect()
     };
+    // The leaves holding the eye, once a frame (none for the eye outside
+    // the clouds' leaves).
+    let (eye_leaves, eye_tested) = EyeLeaves::find(frame, queued_leaf_angle(proj));
     let costs: Vec<AtomicU64> = (0..bands).map(|_| AtomicU64::new(0)).collect();
-    let stats = crate::render::pull_each(
+    let mut stats = crate::render::pull_each(
         items,
         workers,
         || (),
@@ -225,6 +230,7 @@ pub fn render_into(
                     columns,
                     &mut target,
                     &mut s.borrow_mut(),
+                    &eye_leaves,
                 )
             });
             costs[b].store(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
@@ -232,6 +238,7 @@ pub fn render_into(
         },
     );
     schedule.cost_ns = costs.into_iter().map(AtomicU64::into_inner).collect();
+    stats.spheres_tested += eye_tested;
     stats
 }
 
@@ -271,7 +278,11 @@ pub fn render(frame: &FrameSetup, opts: FastOptions) -> (FrameBuffer, RenderStat
 
 /// Renders columns `first .. first + columns`: [`render_band_body`] built
 /// for x86-64-v3 (AVX2, FMA, BMI1/2, LZCNT) when the CPU has it and
-/// `isa` allows, else for the baseline.
+/// `isa` allows, else for the baseline; with the leaves holding the eye
+/// `eye` queued first when there are any (`EyeLeaves`), by a build of
+/// its own, so that the descent of every other frame is built without
+/// them.
+#[allow(clippy::too_many_arguments)]
 fn render_band(
     frame: &FrameSetup,
     opts: FastOptions,
@@ -280,15 +291,28 @@ fn render_band(
     columns: u32,
     target: &mut BandTarget,
     scratch: &mut BandScratch,
+    eye: &EyeLeaves,
 ) -> RenderStats {
     #[cfg(target_arch = "x86_64")]
     if let (true, Some(avx)) = (isa.wide(), lanes::AvxTests::detect()) {
-        // SAFETY: `render_band_v3` only differs from the baseline in the
-        // instructions it may use, and `Isa::wide` has just checked at
-        // run time that this CPU has every feature it is compiled for.
-        return unsafe { render_band_v3(frame, opts, first, columns, target, scratch, avx) };
+        // SAFETY: `render_band_v3` and `render_band_v3_eye` only differ
+        // from the baseline in the instructions they may use, and
+        // `Isa::wide` has just checked at run time that this CPU has every
+        // feature they are compiled for.
+        return unsafe {
+            if eye.is_empty() {
+                render_band_v3(frame, opts, first, columns, target, scratch, avx)
+            } else {
+                render_band_v3_eye(frame, opts, (first, columns), target, scratch, avx, eye)
+            }
+        };
     }
-    render_band_body(frame, opts, first, columns, target, scratch, BaselineTests)
+    let band = (first, columns);
+    if eye.is_empty() {
+        render_band_body::<_, false>(frame, opts, band, target, scratch, BaselineTests, eye)
+    } else {
+        render_band_body::<_, true>(frame, opts, band, target, scratch, BaselineTests, eye)
+    }
 }
 
 /// [`render_band_body`] compiled for x86-64-v3. The image is the baseline's
@@ -311,20 +335,38 @@ fn render_band_v3(
     scratch: &mut BandScratch,
     tests: lanes::AvxTests,
 ) -> RenderStats {
-    render_band_body(frame, opts, first, columns, target, scratch, tests)
+    let none = EyeLeaves::default();
+    render_band_body::<_, false>(frame, opts, (first, columns), target, scratch, tests, &none)
 }
 
-/// Renders columns `first .. first + columns` with the run tests `tests`
-/// (inlined into each build of [`render_band`]).
-#[inline(always)]
-fn render_band_body<L: RunTests>(
+/// [`render_band_v3`] for a frame with leaves holding the eye, `eye`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn render_band_v3_eye(
     frame: &FrameSetup,
     opts: FastOptions,
-    first: u32,
-    columns: u32,
+    band: (u32, u32),
+    target: &mut BandTarget,
+    scratch: &mut BandScratch,
+    tests: lanes::AvxTests,
+    eye: &EyeLeaves,
+) -> RenderStats {
+    render_band_body::<_, true>(frame, opts, band, target, scratch, tests, eye)
+}
+
+/// Renders columns `first .. first + columns` (`band`) with the run
+/// tests `tests` (inlined into each build of [`render_band`]); with `EYE`,
+/// the leaves holding the eye `eye` first (`EyeLeaves`), else `eye` is
+/// unread and nothing of it is built.
+#[inline(always)]
+fn render_band_body<L: RunTests, const EYE: bool>(
+    frame: &FrameSetup,
+    opts: FastOptions,
+    (first, columns): (u32, u32),
     target: &mut BandTarget,
     scratch: &mut BandScratch,
     tests: L,
+    eye: &EyeLeaves,
 ) -> RenderStats {
     let proj: &Projection = &frame.scene.projection;
     let h = proj.height as usize;
@@ -379,6 +421,10 @@ fn render_band_body<L: RunTests>(
             queue.push_on_screen::<L>(proj, ci as u32, cloud.root);
         }
     }
+    if EYE {
+        // After the roots, so that they come first (`EyeLeaves`).
+        eye.queue_meeting::<L>(proj, (&edge0, &edge1), queue);
+    }
     // Leaves of more than this angular radius (2.5 px) are queued like
     // nodes: their order matters more than the queue's cost. Table1
     // (interleaved rounds, session 9): level 8's leaves (~3.5 px) queued
@@ -392,7 +438,7 @@ fn render_band_body<L: RunTests>(
     // trial (session 21, 100 and 150 pairs): level 8 0.979–0.987 (one
     // thread) and 0.981–0.984 (two), level 10, LOD and 1920×1080 even;
     // from 2 px against 2.5, even.
-    let queued_leaf_angle = 2.5 * proj.pixel_angle();
+    let queued_leaf_angle = queued_leaf_angle(proj);
     let radius_of =
         |cloud: u32, level: u32| frame.clouds[cloud as usize].radius_by_level[level as usize];
     while let Some((cloud, s, rect)) = queue.pop(radius_of) {
@@ -442,6 +488,8 @@ fn render_band_body<L: RunTests>(
                 {
                     leaves[n] = (entry_bound(&child), child);
                     n += 1;
+                } else if EYE && frame.is_leaf(ci, &child) && eye.holds(cloud, child.index) {
+                    // Queued before the descent (`EyeLeaves`).
                 } else {
                     // The rectangle now, while the five children's
                     // chains overlap, rather than on the critical path
@@ -544,6 +592,13 @@ fn render_band_body<L: RunTests>(
     scratch.clean_stride = stride;
     stats.composite_ns = descended.elapsed().as_nanos() as u64;
     stats
+}
+
+/// The angular radius from which a leaf is queued like a node rather
+/// than rendered at its parent's turn: 2.5 pixels (see the descent loop).
+#[inline]
+fn queued_leaf_angle(proj: &Projection) -> f64 {
+    2.5 * proj.pixel_angle()
 }
 
 /// Asks the cache for the line at `p`, without waiting for it: the next
