@@ -16,11 +16,14 @@ by source line inside the inlined function F).
     scripts/phases.py /tmp/p.data target/release/cloudslice --inside insert
 """
 import collections
+import os
 import re
 import subprocess
 import sys
 
-SYMBOL = "cloudslice::fast::render_band_v3"
+# A frame with the eye inside leaves runs `render_band_v3_eye` instead
+# (src/fast/eye.rs): PHASES_SYMBOL=cloudslice::fast::render_band_v3_eye.
+SYMBOL = os.environ.get("PHASES_SYMBOL", "cloudslice::fast::render_band_v3")
 
 
 def samples(data):

@@ -56,6 +56,8 @@
 //! are private submodules:
 //! - `queue`: the best-first queue of the descent;
 //! - `cull`: the occlusion tests of a subtree's rectangle and rays;
+//! - `eye`: the leaves that hold the eye, queued first in compositing
+//!   order, by a build of the band loop of their own;
 //! - `leaf`: a rendered sphere's columns, candidate rows, hits and stores;
 //! - `pixels`: the band's per-pixel lists, saturation depths and scratch;
 //! - `target`: the band's pixels of the frame buffer.
