@@ -43,6 +43,8 @@ const WALK_MARGIN: f64 = 1e-4;
 pub(super) struct EyeLeaves {
     in_order: Vec<(u32, Sphere)>,
     members: Vec<(u32, u64)>,
+    /// Their sun cosines at entry 0 are all distinct ([`Self::key_of`]).
+    cull_behind: bool,
 }
 
 impl EyeLeaves {
@@ -64,7 +66,10 @@ impl EyeLeaves {
             }
         }
         // (sun cosine at entry 0, cloud, leaf)
-        let mut found: Vec<(f64, u32, Sphere)> = Vec::new();
+        let mut found: Vec<(f32, u32, Sphere)> = Vec::new();
+        // No two of them tie on the sun cosine (nor is one's sign that of
+        // a zero, which `0·w − c·sun` could flip).
+        let mut lone = true;
         while let Some((cloud, node)) = walk.pop() {
             for child in frame.children(cloud as usize, &node) {
                 tested += 1;
@@ -79,8 +84,13 @@ impl EyeLeaves {
                     // (A leaf under `queued_leaf_angle` is rendered at its
                     // parent's turn, not queued: for a leaf holding the
                     // eye, with pixels over 0.4 rad.)
+                    // The sun cosine of every hit at entry 0, as the hit
+                    // arithmetic forms it and `Hit::new` rounds it:
+                    // `(0·w − c·sun)·(1/r)`, the same bits for every ray.
                     let rendered = frame.leaf_sphere(cloud as usize, &child);
-                    let cos_sun = -rendered.center.dot(frame.sun_camera) / rendered.radius;
+                    let c_sun = rendered.center.dot(frame.sun_camera);
+                    let cos_sun = (-c_sun * (1.0 / rendered.radius)) as f32;
+                    lone &= c_sun != 0.0;
                     found.push((cos_sun, cloud, child));
                 }
             }
@@ -93,10 +103,41 @@ impl EyeLeaves {
                 .then(b.1.cmp(&a.1))
                 .then(b.2.index.cmp(&a.2.index))
         });
+        lone &= found.windows(2).all(|w| w[0].0.total_cmp(&w[1].0).is_ne());
         let in_order: Vec<(u32, Sphere)> = found.iter().map(|&(_, c, s)| (c, s)).collect();
         let mut members: Vec<(u32, u64)> = in_order.iter().map(|&(c, s)| (c, s.index)).collect();
         members.sort_unstable();
-        (EyeLeaves { in_order, members }, tested)
+        let leaves = EyeLeaves {
+            in_order,
+            members,
+            cull_behind: lone,
+        };
+        (leaves, tested)
+    }
+
+    /// The key by which a leaf taken from the queue is culled and its
+    /// runs tested, for its entry bound `key`: for one of these leaves,
+    /// the least positive double (`5e-324`) instead of 0 when their sun cosines are
+    /// all distinct, so that a pixel saturated at depth 0 is closed to it
+    /// (the open test is `key ≤ depth`), else `key`.
+    ///
+    /// Exact: the queue gives these leaves first, by their sun cosine at
+    /// entry 0 (each the same for every ray, and all distinct), so when
+    /// one is taken a pixel saturated at depth 0 was saturated by a hit
+    /// at entry 0 of one taken before it (only a sphere holding the eye
+    /// has a ray entering at 0), whose lesser sun cosine composites it
+    /// first (`Hit::before`): none of this leaf's hits there could be
+    /// composited. No entry lies between 0 and the least positive double.
+    /// Without it, each later leaf's hits were computed on every pixel
+    /// and dropped at the store (the default flight's frame 112: 10.08 M
+    /// hits computed, 7.03 M composited).
+    #[inline]
+    pub(super) fn key_of(&self, cloud: u32, index: u64, key: f64) -> f64 {
+        if key == 0.0 && self.cull_behind && self.holds(cloud, index) {
+            f64::from_bits(1)
+        } else {
+            key
+        }
     }
 
     /// Whether no leaf holds the eye (the descent then runs without this
@@ -141,8 +182,11 @@ mod tests {
     /// queue, as a visit of every node of the tree finds them, walking a
     /// small part of the tree, and gives them in the queue's order (sun
     /// cosine at entry 0 not increasing: the least goes in last and comes
-    /// out first). In table1's frame the eye is outside the cloud: none,
-    /// and nothing walked.
+    /// out first), each keyed to be culled behind a front saturated at 0.
+    /// In table1's frame the eye is outside the cloud: none, and nothing
+    /// walked. (That the order and the cull keep the image is
+    /// `tests/agreement.rs`' `eye_inside_many_leaf_spheres`; queued in
+    /// the reverse order, it fails.)
     #[test]
     fn the_walk_finds_every_leaf_holding_the_eye() {
         let sets = [
@@ -181,15 +225,28 @@ mod tests {
             tested * 100 < visited,
             "walked {tested} of {visited} spheres"
         );
-        let cos = |s: &Sphere| -s.center.dot(frame.sun_camera) / s.radius;
+        let cos = |s: &Sphere| (-s.center.dot(frame.sun_camera) * (1.0 / s.radius)) as f32;
         assert!(eye
             .in_order
             .windows(2)
             .all(|w| cos(&w[0].1) >= cos(&w[1].1)));
         for &(cloud, index) in &want {
             assert!(eye.holds(cloud, index));
+            // Their sun cosines differ, so each is culled behind a front
+            // saturated at 0 by those before it.
+            assert_eq!(eye.key_of(cloud, index, 0.0), f64::from_bits(1));
+            assert_eq!(eye.key_of(cloud, index, 2.0), 2.0);
         }
-        assert!(!eye.holds(0, frame.clouds[0].root.index));
+        let root = frame.clouds[0].root.index;
+        assert!(!eye.holds(0, root));
+        assert_eq!(eye.key_of(0, root, 0.0), 0.0, "not one of them");
+        // Two leaves tying on the sun cosine would each need the
+        // transmittance to order them, pixel by pixel: no cull then.
+        let tied = EyeLeaves {
+            cull_behind: false,
+            ..EyeLeaves::find(&frame, angle).0
+        };
+        assert_eq!(tied.key_of(want[0].0, want[0].1, 0.0), 0.0);
 
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
         let text = std::fs::read_to_string(path).unwrap();

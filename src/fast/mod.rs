@@ -471,6 +471,13 @@ fn render_band_body<L: RunTests, const EYE: bool>(
             cloud: ci,
         };
         let leaf = frame.is_leaf(ci, &s);
+        // A leaf holding the eye is culled where the eye's leaves before it
+        // have saturated a pixel (`EyeLeaves::key_of`).
+        let key = if EYE && leaf {
+            eye.key_of(cloud, s.index, key)
+        } else {
+            key
+        };
         let Some((cols, rows)) = band.open_in_rect(&mut px, &mut stats, &s, key, rect, leaf) else {
             continue;
         };
