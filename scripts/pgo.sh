@@ -15,14 +15,16 @@
 #    cold code apart.
 #
 # The training set is `bench --preset realtime` (every scene of issue 4,
-# both renderers, with and without occlusion) and `bench` on the table1
-# levels 6, 8 and 10 at one and two threads: the workload the real-time
+# both renderers, with and without occlusion), `bench` on the table1
+# levels 6, 8 and 10 at one and two threads, and five frames of the
+# default flight with the eye inside leaves: the workload the real-time
 # figures measure, as PGO is meant to be trained (without level 10 in the
 # second, level 10 exact read 1.02-1.04x the plain build's time; with it,
 # even). The images are the same bit for bit as a plain release build's
 # (PGO changes code layout, inlining and branch order, never
 # floating-point semantics; this script checks it on the table1 frames at
-# levels 6, 8 and 10 against target/release's); `cloudslice bench` names
+# levels 6, 8 and 10 and the default flight's frame at 3.7 s against
+# target/release's); `cloudslice bench` names
 # the build it measured in its first line ("profile guidance
 # profile-guided") and in the JSON's `profile`. BENCHMARKS.md "Session 24"
 # measures it against the plain build.
@@ -55,6 +57,11 @@ echo "2/3 training runs" >&2
 "$gen" bench configs/table1.yaml --preset realtime --runs 2 >/dev/null 2>&1
 "$gen" bench configs/table1.yaml --levels 6,8,10 --threads 1,2 --algorithms fast --runs 3 \
   >/dev/null 2>&1
+# The default flight's frames with the eye inside leaves (3.7 s on), which
+# run a build of the band loop of their own (src/fast/eye.rs): untrained,
+# PGO would lay it out as cold code.
+"$gen" render --frames 110-114 --set output.dir="$data/flight" --set output.exr=false \
+  --set output.video=null --set output.png=false >/dev/null 2>&1
 "$profdata" merge -o "$data/merged.profdata" "$data"
 
 echo "3/3 profile-guided build" >&2
@@ -68,14 +75,20 @@ pgo=target/pgo/use/release/cloudslice
 cargo build --release --quiet
 check=$(mktemp -d)
 trap 'rm -rf "$check"' EXIT
-for level in 6 8 10; do
-  "$pgo" frame configs/table1.yaml --set cloud.levels=$level -o "$check/pgo.exr" 2>/dev/null
-  target/release/cloudslice frame configs/table1.yaml --set cloud.levels=$level \
-    -o "$check/plain.exr" 2>/dev/null
+# same_frame WHAT FRAME-ARGS...: the two builds' frames, compared so.
+same_frame() {
+  local what=$1
+  shift
+  "$pgo" frame "$@" -o "$check/pgo.exr" 2>/dev/null
+  target/release/cloudslice frame "$@" -o "$check/plain.exr" 2>/dev/null
   differ=$({ cmp -l "$check/pgo.exr" "$check/plain.exr" || true; } | wc -l)
   if [ "$(stat -c %s "$check/pgo.exr")" != "$(stat -c %s "$check/plain.exr")" ] || [ "$differ" -gt 4 ]; then
-    echo "level $level: the profile-guided build's frame differs from the plain build's" >&2
+    echo "$what: the profile-guided build's frame differs from the plain build's" >&2
     exit 1
   fi
+}
+for level in 6 8 10; do
+  same_frame "level $level" configs/table1.yaml --set cloud.levels=$level
 done
+same_frame "the default flight at 3.7 s (the eye inside leaves)" --time 3.7
 echo "$pgo"
