@@ -60,8 +60,13 @@ echo "2/3 training runs" >&2
 # The default flight's frames with the eye inside leaves (3.7 s on), which
 # run a build of the band loop of their own (src/fast/eye.rs): untrained,
 # PGO would lay it out as cold code.
-"$gen" render --frames 110-114 --set output.dir="$data/flight" --set output.exr=false \
+# (Its timing files go beside the counts, not among them: llvm-profdata
+# reads every file of "$data".)
+flight="$PWD/target/pgo/flight"
+rm -rf "$flight"
+"$gen" render --frames 110-114 --set output.dir="$flight" --set output.exr=false \
   --set output.video=null --set output.png=false >/dev/null 2>&1
+rm -rf "$flight"
 "$profdata" merge -o "$data/merged.profdata" "$data"
 
 echo "3/3 profile-guided build" >&2
