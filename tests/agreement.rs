@@ -445,9 +445,10 @@ fn wide_isa_renders_the_baseline_image() {
 /// hits tie on entry and are ordered by sun cosine (`Hit::before`), in
 /// lists that saturate at entry 0, and the hits that come later tie the
 /// saturation depth (328 k such stores in the two frames at 100 m). The
-/// fast image is the classic one, occlusion changes no bit of it, and
-/// without occlusion the fast renderer stores the classic one's hits, no
-/// leaf twice (those holding the eye are queued before the descent). (A
+/// fast image is the classic one, occlusion changes no bit of it (nor
+/// does the baseline build), and without occlusion the fast renderer
+/// stores the classic one's hits, no leaf twice (those holding the eye
+/// are queued before the descent, `fast::eye`). (A
 /// tied hit that composites after the saturating one used to be kept in
 /// the list; here a later hit in front always cut it off again, so these
 /// frames could not show it: `fast::pixels`'
@@ -481,6 +482,13 @@ fn eye_inside_many_leaf_spheres() {
                 .render(&frame)
                 .1;
             assert_eq!(all.hits_computed, classic.hits_computed, "{what}");
+            // The baseline build of that band loop renders the same bits.
+            let baseline = Renderer::new(Algorithm::Fast, 2)
+                .unwrap()
+                .with_isa(cloudslice::cpu::Isa::Baseline)
+                .render(&frame)
+                .0;
+            assert!(baseline == culled, "{what}: the baseline build differs");
         }
     }
 }
