@@ -416,6 +416,20 @@ pub fn run(
                 !(exr_done && png_done)
             });
             resumed = before - frames.len();
+            let partial_video = out.video.as_ref().map(|v| {
+                crate::output::video::partial_name(&names.file(v))
+                    .file_name()
+                    .map(|f| f.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            });
+            let removed = remove_stale_temporaries(&names, partial_video.as_deref());
+            if !removed.is_empty() {
+                warn(format!(
+                    "--resume removed {} temporary file(s) an interrupted run left: {}",
+                    removed.len(),
+                    removed.join(", ")
+                ));
+            }
         } else {
             warn("--resume has no frame files to check (output.exr and output.png are off); rendering every frame".into());
         }
@@ -875,6 +889,23 @@ pub fn run(
 
 /// The video sink loop: frames in order, dropped frames repeat the last
 /// image, then finish (stdin closed, trailer written, renamed).
+/// Removes the temporary files of `names`' sequence that an interrupted
+/// run left in its folder ([`SequenceNames::is_stale_temporary`]; the
+/// video's partial file is `partial_video`) and gives the names removed.
+/// A file that cannot be listed or removed is left: it harms nothing.
+fn remove_stale_temporaries(names: &SequenceNames, partial_video: Option<&str>) -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(&names.dir) else {
+        return Vec::new();
+    };
+    let mut removed: Vec<String> = entries
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|f| names.is_stale_temporary(f, partial_video))
+        .filter(|f| std::fs::remove_file(names.file(f)).is_ok())
+        .collect();
+    removed.sort();
+    removed
+}
+
 fn video_sink(
     mut w: VideoWriter,
     rx: &Receiver<SinkMsg>,

@@ -454,6 +454,24 @@ fn wait_for_frames(dir: &Path, n: usize, child: &mut std::process::Child) {
     }
 }
 
+/// A run cut short while encoding leaves its video's partial file; a run
+/// with `--resume` that finds every frame complete encodes nothing (no
+/// ffmpeg is started) and removes it, saying so.
+#[test]
+fn resume_removes_a_partial_video() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  video: null");
+    ok(&render(&cfg, &["--quiet"]));
+    let out = d.path().join("out");
+    let partial = out.join(".small.partial.mp4");
+    std::fs::write(&partial, b"no trailer").unwrap();
+    let args = ["--resume", "--set", "output.video=small.mp4"];
+    let (_, stderr) = ok(&render(&cfg, &args));
+    assert!(!partial.exists(), "the partial video kept: {stderr}");
+    assert!(stderr.contains(".small.partial.mp4"), "{stderr}");
+    assert!(!out.join("small.mp4").exists(), "a video was encoded");
+}
+
 #[test]
 fn sigkill_midway_then_resume_gives_the_same_bytes() {
     let d = tempfile::tempdir().unwrap();
@@ -489,11 +507,32 @@ fn sigkill_midway_then_resume_gives_the_same_bytes() {
         assert!(is_complete_exr(&out.join(&n)), "{n} is incomplete");
     }
 
-    let (stdout, _) = ok(&render(&cfg, &["--resume"]));
+    // What a kill between a frame's link and its rename leaves, which
+    // `--resume` removes (the file above, if the kill left one, and this
+    // one), and a hidden file not of that form, which it keeps.
+    let stale = out.join(".slow.0002.exr.Ab12Cd");
+    std::fs::write(&stale, b"cut short").unwrap();
+    let other = out.join(".slow.0002.exr.notes");
+    std::fs::write(&other, b"not ours").unwrap();
+
+    let (stdout, stderr) = ok(&render(&cfg, &["--resume"]));
     assert!(
         stdout.contains(&format!("resumed: {} frames", partial.len())),
         "{stdout}"
     );
+    assert!(!stale.exists(), "a stale temporary file kept");
+    assert!(
+        stderr.contains("removed") && stderr.contains(".slow.0002.exr.Ab12Cd"),
+        "{stderr}"
+    );
+    assert!(other.exists(), "a file of another form removed");
+    std::fs::remove_file(&other).unwrap();
+    let hidden: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "left after --resume: {hidden:?}");
     assert_eq!(exr_files(&out), names("slow", 1..=100));
     let (_, rows) = csv(&out.join("timing.csv"));
     assert_eq!(
