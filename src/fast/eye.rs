@@ -13,19 +13,22 @@
 //! [`EyeLeaves::find`] finds them once a frame, by a walk down the nodes
 //! whose bound holds the eye, and each band queues them
 //! ([`EyeLeaves::queue_meeting`]) so that its queue gives them first, by
-//! their sun cosine at entry 0 (`−(c·sun)/r`, the normal at the eye): each
+//! their sun cosine at entry 0 (`−(c·sun)·(1/r)`, the normal at the eye): each
 //! pixel's list then saturates in order, at the least hits the image
 //! allows, and the later leaves' hits, tying its depth but compositing
 //! after, are dropped at once. The descent loop leaves out a leaf child
 //! that is one of these ([`EyeLeaves::holds`]), so that each is rendered
-//! once. The order changes which hits are kept, never the image.
+//! once. Then the later leaves are culled where those before them have
+//! saturated a pixel at depth 0 ([`EyeLeaves::key_of`]): frame 112
+//! computes 7.03 M hits, all composited, where it computed 10.08 M. The
+//! order and the cull change which hits are computed, never the image.
 //!
 //! A frame with no leaf holding the eye (every table1 frame) runs the
-//! descent built without any of this (`fast::render_band`): session 24
-//! had rendered these leaves in order from inside the one descent loop,
-//! and this session queued them from it, and either cost table1 level 8
-//! and level 10 3–9% more instructions (and 5–6% more time) in code its
-//! frames never ran.
+//! descent built without any of this (`fast::render_band`). Session 24
+//! had rendered these leaves in order from inside the one descent loop
+//! (table1 level 8 +3–9 M instructions a frame), and session 25 first
+//! queued them from it (level 8 +5 M, level 10 +32 M, and 5–6% more
+//! time), in code those frames never ran (BENCHMARKS.md "Session 25").
 
 use super::*;
 
