@@ -887,8 +887,6 @@ pub fn run(
     })
 }
 
-/// The video sink loop: frames in order, dropped frames repeat the last
-/// image, then finish (stdin closed, trailer written, renamed).
 /// Removes the temporary files of `names`' sequence that an interrupted
 /// run left in its folder ([`SequenceNames::is_stale_temporary`]; the
 /// video's partial file is `partial_video`) and gives the names removed.
@@ -906,6 +904,8 @@ fn remove_stale_temporaries(names: &SequenceNames, partial_video: Option<&str>) 
     removed
 }
 
+/// The video sink loop: frames in order, dropped frames repeat the last
+/// image, then finish (stdin closed, trailer written, renamed).
 fn video_sink(
     mut w: VideoWriter,
     rx: &Receiver<SinkMsg>,
