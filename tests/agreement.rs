@@ -448,11 +448,11 @@ fn wide_isa_renders_the_baseline_image() {
 /// fast image is the classic one, occlusion changes no bit of it (nor
 /// does the baseline build), and without occlusion the fast renderer
 /// stores the classic one's hits, no leaf twice (those holding the eye
-/// are queued before the descent, `fast::eye`). (A
-/// tied hit that composites after the saturating one used to be kept in
-/// the list; here a later hit in front always cut it off again, so these
-/// frames could not show it: `fast::pixels`'
-/// `saturated_lists_keep_only_what_composites` does.)
+/// are queued before the descent, `fast::eye`). (A tied hit that
+/// composites after the saturating one used to be kept in the list; here
+/// a later hit in front always cut it off again, so these frames could
+/// not show it: `fast::pixels`' `saturated_lists_keep_only_what_composites`
+/// does.)
 #[test]
 fn eye_inside_many_leaf_spheres() {
     for visibility in [100.0, 5.0] {

@@ -13,9 +13,9 @@
 //! [`EyeLeaves::find`] finds them once a frame, by a walk down the nodes
 //! whose bound holds the eye, and each band queues them
 //! ([`EyeLeaves::queue_meeting`]) so that its queue gives them first, by
-//! their sun cosine at entry 0 (`−(c·sun)·(1/r)`, the normal at the eye): each
-//! pixel's list then saturates in order, at the least hits the image
-//! allows, and the later leaves' hits, tying its depth but compositing
+//! their sun cosine at entry 0 (`−(c·sun)·(1/r)`, the normal at the
+//! eye): each pixel's list then saturates in order, at the least hits
+//! the image allows, and the later leaves' hits, tying its depth but compositing
 //! after, are dropped at once. The descent loop leaves out a leaf child
 //! that is one of these ([`EyeLeaves::holds`]), so that each is rendered
 //! once. Then the later leaves are culled where those before them have
@@ -120,9 +120,9 @@ impl EyeLeaves {
 
     /// The key by which a leaf taken from the queue is culled and its
     /// runs tested, for its entry bound `key`: for one of these leaves,
-    /// the least positive double (`5e-324`) instead of 0 when their sun cosines are
-    /// all distinct, so that a pixel saturated at depth 0 is closed to it
-    /// (the open test is `key ≤ depth`), else `key`.
+    /// the least positive double (`5e-324`) instead of 0 when their sun
+    /// cosines are all distinct, so that a pixel saturated at depth 0 is
+    /// closed to it (the open test is `key ≤ depth`), else `key`.
     ///
     /// Exact: the queue gives these leaves first, by their sun cosine at
     /// entry 0 (each the same for every ray, and all distinct), so when

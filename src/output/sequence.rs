@@ -55,8 +55,9 @@ impl SequenceNames {
     /// `.NAME.NNNN.EXT.XXXXXX` (EXT `exr` or `png`; XXXXXX the six letters
     /// and digits `atomic-write-file` adds, the file linked under that name
     /// just before its rename when a kill fell between the two), or the
-    /// video's `.VIDEO.partial.EXT` (`video_partial`, [`crate::output::video::partial_name`],
-    /// whose encoding the kill cut short). `--resume` removes them.
+    /// video's `.VIDEO.partial.EXT` (`video_partial`,
+    /// [`crate::output::video::partial_name`], whose encoding the kill
+    /// cut short). `--resume` removes them.
     pub fn is_stale_temporary(&self, file: &str, video_partial: Option<&str>) -> bool {
         if video_partial == Some(file) {
             return true;
