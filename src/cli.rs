@@ -199,17 +199,18 @@ fn stdout_closed(err: &anyhow::Error) -> bool {
 
 /// Prints `error: ...` and one `caused by: ...` line per source to stderr
 /// and returns the exit code ([`exit_code`]); prints nothing for a closed
-/// standard output, whose reader has gone.
+/// standard output (exit code 0: its reader has gone, the work was done).
 pub fn report(err: &anyhow::Error) -> u8 {
-    if stdout_closed(err) {
-        return exit_code(err);
+    let code = exit_code(err);
+    if code == 0 {
+        return code;
     }
     let mut stderr = std::io::stderr().lock();
     let _ = writeln!(stderr, "error: {err}");
     for cause in err.chain().skip(1) {
         let _ = writeln!(stderr, "caused by: {cause}");
     }
-    exit_code(err)
+    code
 }
 
 fn check_time(t: f64) -> Result<()> {
@@ -448,4 +449,30 @@ pub fn scene(a: &SceneArgs) -> Result<()> {
     let mut out = ReportLines::default();
     out.line(json);
     Ok(out.finish()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{Error, ErrorKind};
+
+    /// A config error exits 2 wherever it sits in the chain; a closed
+    /// standard output (a broken pipe) exits 0 and prints nothing; any
+    /// other error, a failed write to standard output among them, exits 1.
+    #[test]
+    fn exit_codes_follow_the_error_chain() {
+        let config = anyhow::Error::new(ConfigError::BadSet {
+            arg: "x".into(),
+            reason: "no `=`".into(),
+        })
+        .context("loading the config");
+        assert_eq!(exit_code(&config), 2);
+        let closed = anyhow::Error::new(StdoutError(Error::from(ErrorKind::BrokenPipe)))
+            .context("writing the table");
+        assert_eq!(exit_code(&closed), 0);
+        assert_eq!(report(&closed), 0);
+        let full = anyhow::Error::new(StdoutError(Error::from(ErrorKind::StorageFull)));
+        assert_eq!(exit_code(&full), 1);
+        assert_eq!(exit_code(&anyhow::anyhow!("ffmpeg exited with 1")), 1);
+    }
 }
