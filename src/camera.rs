@@ -348,6 +348,27 @@ impl Projection {
         }
     }
 
+    /// The most adjacent columns whose first and last β-slices are at most
+    /// a quarter turn apart: the widest band of columns the fast renderer
+    /// may descend the tree for at once, as its slice test of a band
+    /// ([`crate::fast::band_meets`]) holds only for bands narrower than a
+    /// half turn. A pinhole image is narrower than a half turn whole; an
+    /// angular one may be up to a whole turn wide (`camera.fov_x_deg` ≤
+    /// 360), and one band across it missed every sphere that its edge
+    /// planes passed on the same side (found by `tests/random_agreement.rs`:
+    /// 207°, 28 columns in one band, 18% of the hits lost).
+    pub fn max_band_columns(&self) -> u32 {
+        match self.kind {
+            ProjectionKind::Pinhole => self.width,
+            ProjectionKind::Angular => {
+                // Edge slices (n − 1) column steps apart: (n − 1)·Δβ ≤ π/2.
+                let step = self.fov_x / self.width as f64;
+                let n = (std::f64::consts::FRAC_PI_2 / step).floor() + 1.0;
+                n.clamp(1.0, self.width as f64) as u32
+            }
+        }
+    }
+
     /// Angular size of one pixel at the image centre, radians (for level of
     /// detail).
     pub fn pixel_angle(&self) -> f64 {
@@ -815,6 +836,30 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// A band's edge slices are at most a quarter turn apart: a pinhole
+    /// image is one band at most, an angular one wider than that is cut.
+    #[test]
+    fn bands_span_at_most_a_quarter_turn() {
+        let pinhole = Projection::new(ProjectionKind::Pinhole, 800, 600, 170.0, None);
+        assert_eq!(pinhole.max_band_columns(), 800);
+        let narrow = Projection::new(ProjectionKind::Angular, 28, 4, 60.0, None);
+        assert_eq!(narrow.max_band_columns(), 28);
+        // 207.2° over 28 columns: 7.4° a column, 12 steps ≤ 90° < 13.
+        let wide = Projection::new(ProjectionKind::Angular, 28, 4, 207.2, None);
+        assert_eq!(wide.max_band_columns(), 13);
+        for (w, fov) in [(1, 360.0), (2, 360.0), (5, 360.0), (4096, 360.0), (3, 91.0)] {
+            let p = Projection::new(ProjectionKind::Angular, w, 1, fov, Some(30.0));
+            let n = p.max_band_columns();
+            assert!((1..=w).contains(&n), "{w} columns of {fov}°: {n}");
+            let (first, last) = (p.column(0), p.column(n - 1));
+            let apart = last.sin_beta.atan2(last.cos_beta) - first.sin_beta.atan2(first.cos_beta);
+            assert!(
+                apart <= std::f64::consts::FRAC_PI_2 + 1e-12,
+                "{w} columns of {fov}°: {apart}"
+            );
         }
     }
 

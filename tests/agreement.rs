@@ -152,6 +152,31 @@ fn angular_projection() {
     assert_agree(&wide, pose, 2, "angular 240°");
 }
 
+/// A band wider than a half turn once missed every sphere that both its
+/// edge planes passed on one side: in a 300° angular view 60 columns wide
+/// (one band by default), a cloud 100° right of the view's centre, more
+/// than a half turn from the band's left edge, was not drawn at all
+/// (found by `tests/random_agreement.rs`). Bands are now cut to a quarter
+/// turn (`Projection::max_band_columns`), whatever `render.band_width`
+/// asks.
+#[test]
+fn one_band_across_a_wide_angular_view() {
+    let mut wide = scene(ProjectionKind::Angular, 60, 20, vec![cloud(3)], 0.2);
+    wide.projection = Projection::new(ProjectionKind::Angular, 60, 20, 300.0, Some(60.0));
+    let pose = CameraPose::from_attitude(DVec3::new(0.0, 0.0, -3000.0), -100.0, 0.0, 0.0);
+    let cov = assert_agree(&wide, pose, 2, "a cloud 100° right in a 300° view");
+    assert!(cov > 0.01, "the cloud is in view: {cov}");
+    let frame = wide.frame(pose, 0.0);
+    let (columns, _) = fast_renderer(2, Some(1), true).render(&frame);
+    for band_width in [60, 45, 4096] {
+        let (fb, _) = fast_renderer(2, Some(band_width), true).render(&frame);
+        assert!(
+            fb == columns,
+            "bands of {band_width} columns changed the image"
+        );
+    }
+}
+
 #[test]
 fn pitched_and_rolled_camera() {
     let s = scene(ProjectionKind::Pinhole, 120, 120, vec![cloud(4)], 0.2);

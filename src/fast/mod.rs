@@ -152,7 +152,8 @@ thread_local! {
 ///
 /// The signed distance to the plane at β is `g(β) = ρ_h sin(φ − β)`; over a
 /// band narrower than π it changes sign exactly when a plane between the
-/// edges holds the centre, and otherwise |g| is smallest at an edge.
+/// edges holds the centre, and otherwise |g| is smallest at an edge. Bands
+/// are never wider than a quarter turn ([`Projection::max_band_columns`]).
 #[inline]
 pub fn band_meets(first: &ColumnSlice, last: &ColumnSlice, c: glam::DVec3, r: f64) -> bool {
     let g0 = first.signed_distance(c);
@@ -186,10 +187,13 @@ pub fn render_into(
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
+    // Never wider than the slice test of a band allows (an angular image
+    // of a half turn or more; `Projection::max_band_columns`).
     let bw = opts
         .band_width
         .unwrap_or_else(|| band_width_for(h))
-        .clamp(1, w);
+        .clamp(1, w)
+        .min(proj.max_band_columns());
     let bands = w.div_ceil(bw) as usize;
     let words = fb.clear_words();
     let (rgba, depth, known_clear) = fb.pixels_and_known_clear();

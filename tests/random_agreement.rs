@@ -1,0 +1,402 @@
+//! Fast ≡ classic on scenes drawn at random: the fixed scenes of
+//! `agreement.rs` pick the cases the renderers were written for; these
+//! look for the ones nobody thought of. Each case draws a cloud (level,
+//! seed, jitter, visibility), an image (size, projection, field of view),
+//! a camera outside the cloud looking near it or anywhere inside it, the
+//! early exit, level of detail, band width and threads, then checks
+//! (SPEC section 5):
+//! - the fast image against the classic one, pixel by pixel, within the
+//!   tolerance of `agreement.rs` (alpha 1e-4, colour 1e-3, depth 1e-3
+//!   relative: the two find each hit by different arithmetic);
+//! - the fast image with occlusion culling against the one without, and
+//!   the baseline build of the hot loops against the one this CPU runs,
+//!   bit for bit (culling and the instruction set change the work, never
+//!   the image);
+//! - the classic renderer at one thread against two, bit for bit.
+//!
+//! Failing cases proptest finds are kept in `proptest-regressions/` and
+//! replayed first on every run.
+
+use cloudslice::camera::{CameraPose, Projection, ProjectionKind};
+use cloudslice::composite::FrameBuffer;
+use cloudslice::cpu::Isa;
+use cloudslice::fast::FastOptions;
+use cloudslice::render::Renderer;
+use cloudslice::scene::{Algorithm, FrameSetup, RenderOptions, Scene, Shading};
+use glam::DVec3;
+use proptest::prelude::*;
+
+/// Where the camera is: outside the cloud looking at its centre, turned
+/// off it by a few degrees, or inside it looking anywhere.
+#[derive(Clone, Debug)]
+enum Eye {
+    /// `distance` base radii from the centre in the direction of
+    /// (`azimuth`, `elevation`) degrees, looking back at the centre turned
+    /// by (`turn`, `tilt`) degrees, rolled `roll`.
+    Outside {
+        distance: f64,
+        azimuth: f64,
+        elevation: f64,
+        turn: f64,
+        tilt: f64,
+        roll: f64,
+    },
+    /// At `position` (base radii, inside the unit ball's bounding cube),
+    /// heading, pitch and roll in degrees.
+    Inside {
+        position: [f64; 3],
+        heading: f64,
+        pitch: f64,
+        roll: f64,
+    },
+}
+
+impl Eye {
+    fn pose(&self, radius: f64) -> CameraPose {
+        match *self {
+            Eye::Outside {
+                distance,
+                azimuth,
+                elevation,
+                turn,
+                tilt,
+                roll,
+            } => {
+                let (sa, ca) = azimuth.to_radians().sin_cos();
+                let (se, ce) = elevation.to_radians().sin_cos();
+                let eye = DVec3::new(sa * ce, se, ca * ce) * distance * radius;
+                // The attitude of the look back at the centre, then turned.
+                let back = -eye;
+                let heading = back.x.atan2(back.z).to_degrees();
+                let pitch = back.y.atan2(back.x.hypot(back.z)).to_degrees();
+                CameraPose::from_attitude(eye, heading + turn, pitch + tilt, roll)
+            }
+            Eye::Inside {
+                position,
+                heading,
+                pitch,
+                roll,
+            } => CameraPose::from_attitude(
+                DVec3::from_array(position) * radius,
+                heading,
+                pitch,
+                roll,
+            ),
+        }
+    }
+}
+
+fn eye() -> impl Strategy<Value = Eye> {
+    prop_oneof![
+        (
+            1.3f64..6.0,
+            -180.0f64..180.0,
+            -60.0f64..60.0,
+            -25.0f64..25.0,
+            -20.0f64..20.0,
+            -180.0f64..180.0
+        )
+            .prop_map(
+                |(distance, azimuth, elevation, turn, tilt, roll)| Eye::Outside {
+                    distance,
+                    azimuth,
+                    elevation,
+                    turn,
+                    tilt,
+                    roll,
+                }
+            ),
+        (
+            prop::array::uniform3(-1.0f64..1.0),
+            -180.0f64..180.0,
+            -85.0f64..85.0,
+            -180.0f64..180.0
+        )
+            .prop_map(|(position, heading, pitch, roll)| Eye::Inside {
+                position,
+                heading,
+                pitch,
+                roll,
+            }),
+    ]
+}
+
+/// One cloud of a case: the config's fields, in base radii of the first
+/// cloud (1000 m) where they are lengths.
+#[derive(Clone, Debug)]
+struct Cloud {
+    centre: [f64; 3],
+    radius: f64,
+    levels: u32,
+    child_scale: f64,
+    jitter_deg: f64,
+    flatten: f64,
+    seed: u64,
+    visibility: f64,
+    wind: [f64; 3],
+    evolution: f64,
+}
+
+impl Cloud {
+    fn spec(&self) -> cloudslice::model::CloudSpec {
+        cloudslice::config::CloudConfig {
+            center: self.centre.map(|x| x * 1000.0),
+            radius: self.radius * 1000.0,
+            levels: self.levels,
+            child_scale: self.child_scale,
+            jitter_deg: self.jitter_deg,
+            flatten: self.flatten,
+            seed: self.seed,
+            visibility: self.visibility,
+            wind: self.wind,
+            evolution: self.evolution,
+        }
+        .spec()
+    }
+}
+
+/// The first cloud at the origin with a base radius of 1000 m (where the
+/// eye strategies aim), or a second one anywhere near it.
+fn cloud(first: bool) -> impl Strategy<Value = Cloud> {
+    let centre = if first {
+        Just([0.0; 3]).boxed()
+    } else {
+        prop::array::uniform3(-1.5f64..1.5).boxed()
+    };
+    let radius = if first {
+        Just(1.0).boxed()
+    } else {
+        (0.2f64..1.5).boxed()
+    };
+    (
+        (
+            centre,
+            radius,
+            0u32..=5,
+            prop_oneof![Just(0.58), 0.2f64..0.95],
+        ),
+        (
+            prop_oneof![Just(0.0), 0.0f64..=90.0],
+            prop_oneof![Just(0.5), 0.0f64..=1.0],
+            any::<u64>(),
+            prop_oneof![Just(5.0), Just(100.0), 20.0f64..3000.0],
+        ),
+        (
+            prop_oneof![Just([0.0; 3]), prop::array::uniform3(-20.0f64..20.0)],
+            prop_oneof![Just(0.0), -0.3f64..0.3],
+        ),
+    )
+        .prop_map(
+            |(
+                (centre, radius, levels, child_scale),
+                (jitter_deg, flatten, seed, visibility),
+                (wind, evolution),
+            )| Cloud {
+                centre,
+                radius,
+                levels,
+                child_scale,
+                jitter_deg,
+                flatten,
+                seed,
+                visibility,
+                wind,
+                evolution,
+            },
+        )
+}
+
+/// One random case: the scene and how to render it.
+#[derive(Clone, Debug)]
+struct Case {
+    /// The clouds: one, or two that may overlap.
+    clouds: Vec<Cloud>,
+    /// Towards the sun (normalised when used).
+    sun: [f64; 3],
+    /// Scene time, seconds: the clouds drift and turn.
+    time: f64,
+    width: u32,
+    height: u32,
+    angular: bool,
+    fov_x_deg: f64,
+    /// Set where the aspect ratio would make an angular image 180° tall or
+    /// more, which the config rejects (`camera.fov_y_deg`).
+    fov_y_deg: Option<f64>,
+    eye: Eye,
+    min_transmittance: f64,
+    lod_pixel_fraction: Option<f64>,
+    band_width: Option<u32>,
+    threads: usize,
+}
+
+fn case() -> impl Strategy<Value = Case> {
+    (
+        (
+            (cloud(true), prop::option::weighted(0.25, cloud(false))).prop_map(|(a, b)| {
+                let mut clouds = vec![a];
+                clouds.extend(b);
+                clouds
+            }),
+            prop_oneof![
+                Just([-0.45, 0.75, -0.5]),
+                prop::array::uniform3(-1.0f64..1.0).prop_filter("a direction", |v| v
+                    .iter()
+                    .map(|x| x * x)
+                    .sum::<f64>()
+                    > 1e-3)
+            ],
+            prop_oneof![Just(0.0), 0.0f64..20.0],
+        ),
+        (
+            1u32..=72,
+            1u32..=54,
+            any::<bool>(),
+            1.0f64..179.0,
+            120.0f64..=360.0,
+        ),
+        eye(),
+        (
+            prop_oneof![Just(0.0), Just(0.2), 0.01f64..0.9],
+            prop_oneof![3 => Just(None), 1 => (0.5f64..4.0).prop_map(Some)],
+            prop_oneof![Just(None), (1u32..=24).prop_map(Some)],
+            1usize..=2,
+        ),
+    )
+        .prop_map(
+            |(
+                (clouds, sun, time),
+                (width, height, angular, fov_deg, wide_deg),
+                eye,
+                (min_transmittance, lod_pixel_fraction, band_width, threads),
+            )| {
+                // An angular image may be up to 360° wide, not 180° tall.
+                let fov_x_deg = if angular && height < width {
+                    wide_deg
+                } else {
+                    fov_deg
+                };
+                let tall = fov_x_deg * height as f64 / width as f64 >= 179.0;
+                let fov_y_deg = (angular && tall).then_some(fov_deg.min(179.0));
+                Case {
+                    clouds,
+                    sun,
+                    time,
+                    width,
+                    height,
+                    angular,
+                    fov_x_deg,
+                    fov_y_deg,
+                    eye,
+                    min_transmittance,
+                    lod_pixel_fraction,
+                    band_width,
+                    threads,
+                }
+            },
+        )
+}
+
+impl Case {
+    fn scene(&self) -> Scene {
+        let kind = if self.angular {
+            ProjectionKind::Angular
+        } else {
+            ProjectionKind::Pinhole
+        };
+        Scene::new(
+            Projection::new(
+                kind,
+                self.width,
+                self.height,
+                self.fov_x_deg,
+                self.fov_y_deg,
+            ),
+            self.clouds.iter().map(Cloud::spec).collect(),
+            Shading {
+                sun_direction: DVec3::from_array(self.sun).normalize(),
+                ..Shading::default()
+            },
+            RenderOptions {
+                min_transmittance: self.min_transmittance,
+                lod_pixel_fraction: self.lod_pixel_fraction,
+            },
+        )
+    }
+
+    fn fast(&self, occlusion: bool, isa: Isa) -> Renderer {
+        Renderer::new(Algorithm::Fast, self.threads)
+            .unwrap()
+            .with_fast_options(FastOptions {
+                band_width: self.band_width,
+                occlusion,
+            })
+            .with_isa(isa)
+    }
+}
+
+/// The first pixel where `fast` and `classic` differ by more than the
+/// tolerance of `agreement.rs`, described.
+fn first_disagreement(fast: &FrameBuffer, classic: &FrameBuffer) -> Option<String> {
+    for k in 0..fast.rgba().len() {
+        let (a, b) = (fast.rgba()[k], classic.rgba()[k]);
+        let (za, zb) = (fast.depth()[k], classic.depth()[k]);
+        let colour = (a[3] - b[3]).abs() <= 1e-4 && (0..3).all(|c| (a[c] - b[c]).abs() <= 1e-3);
+        let depth = if za.is_infinite() || zb.is_infinite() {
+            za == zb
+        } else {
+            (za - zb).abs() <= 1e-3 * zb.max(1e-3)
+        };
+        if !(colour && depth) {
+            let (i, j) = (k as u32 % fast.width, k as u32 / fast.width);
+            return Some(format!(
+                "pixel ({i}, {j}): fast rgba {a:?} z {za}, classic rgba {b:?} z {zb}"
+            ));
+        }
+    }
+    None
+}
+
+fn check(case: &Case) -> Result<(), TestCaseError> {
+    let scene = case.scene();
+    let pose = case.eye.pose(1000.0);
+    let frame: FrameSetup = scene.frame(pose, case.time);
+    let (fast, _) = case.fast(true, Isa::Detect).render(&frame);
+    let (classic, _) = Renderer::new(Algorithm::Classic, case.threads)
+        .unwrap()
+        .render(&frame);
+    if let Some(what) = first_disagreement(&fast, &classic) {
+        return Err(TestCaseError::fail(format!("fast against classic: {what}")));
+    }
+    let (unculled, _) = case.fast(false, Isa::Detect).render(&frame);
+    prop_assert!(fast == unculled, "occlusion culling changed the image");
+    let (baseline, _) = case.fast(true, Isa::Baseline).render(&frame);
+    prop_assert!(fast == baseline, "the baseline build renders another image");
+    let other_threads = 3 - case.threads;
+    let (classic_other, _) = Renderer::new(Algorithm::Classic, other_threads)
+        .unwrap()
+        .render(&frame);
+    prop_assert!(
+        classic == classic_other,
+        "the classic image depends on the thread count"
+    );
+    Ok(())
+}
+
+proptest! {
+    // Each case renders five frames of up to 72 × 54 pixels at up to level
+    // 5 (3,125 leaves): about 0.1 s in the release test build. The
+    // CLOUDSLICE_RANDOM_CASES environment variable runs more (a longer
+    // hunt, e.g. 2000, by hand).
+    #![proptest_config(ProptestConfig {
+        cases: std::env::var("CLOUDSLICE_RANDOM_CASES")
+            .ok()
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(48),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn fast_agrees_with_classic_on_random_scenes(case in case()) {
+        check(&case)?;
+    }
+}
