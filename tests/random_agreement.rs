@@ -1,10 +1,11 @@
 //! Fast ≡ classic on scenes drawn at random: the fixed scenes of
 //! `agreement.rs` pick the cases the renderers were written for; these
-//! look for the ones nobody thought of. Each case draws a cloud (level,
-//! seed, jitter, visibility), an image (size, projection, field of view),
-//! a camera outside the cloud looking near it or anywhere inside it, the
-//! early exit, level of detail, band width and threads, then checks
-//! (SPEC section 5):
+//! look for the ones nobody thought of. Each case draws one cloud or two
+//! (every field of `cloud.*` within its allowed range, levels 0 to 5), the
+//! sun, the scene time, an image (size, projection up to 360° wide, field
+//! of view), a camera outside the first cloud looking near it or anywhere
+//! inside it, the early exit, level of detail, band width and threads,
+//! then checks (SPEC section 5):
 //! - the fast image against the classic one, pixel by pixel, within the
 //!   tolerance of `agreement.rs` (alpha 1e-4, colour 1e-3, depth 1e-3
 //!   relative: the two find each hit by different arithmetic);
@@ -12,10 +13,13 @@
 //!   the baseline build of the hot loops against the one this CPU runs,
 //!   bit for bit (culling and the instruction set change the work, never
 //!   the image);
-//! - the classic renderer at one thread against two, bit for bit.
+//! - each renderer at one thread against two, bit for bit;
+//! - the fast renderer and buffer, after rendering another random case,
+//!   against a fresh one, bit for bit.
 //!
-//! Failing cases proptest finds are kept in `proptest-regressions/` and
-//! replayed first on every run.
+//! Failing cases proptest finds are kept in
+//! `tests/random_agreement.proptest-regressions` and replayed first on
+//! every run.
 
 use cloudslice::camera::{CameraPose, Projection, ProjectionKind};
 use cloudslice::composite::FrameBuffer;
@@ -179,7 +183,7 @@ fn cloud(first: bool) -> impl Strategy<Value = Cloud> {
             prop_oneof![Just(0.0), 0.0f64..=90.0],
             prop_oneof![Just(0.5), 0.0f64..=1.0],
             any::<u64>(),
-            prop_oneof![Just(5.0), Just(100.0), 20.0f64..3000.0],
+            prop_oneof![Just(5.0), Just(100.0), 20.0f64..20000.0],
         ),
         (
             prop_oneof![Just([0.0; 3]), prop::array::uniform3(-20.0f64..20.0)],
@@ -323,8 +327,8 @@ impl Case {
         )
     }
 
-    fn fast(&self, occlusion: bool, isa: Isa) -> Renderer {
-        Renderer::new(Algorithm::Fast, self.threads)
+    fn fast(&self, threads: usize, occlusion: bool, isa: Isa) -> Renderer {
+        Renderer::new(Algorithm::Fast, threads)
             .unwrap()
             .with_fast_options(FastOptions {
                 band_width: self.band_width,
@@ -356,22 +360,27 @@ fn first_disagreement(fast: &FrameBuffer, classic: &FrameBuffer) -> Option<Strin
     None
 }
 
-fn check(case: &Case) -> Result<(), TestCaseError> {
+fn check(case: &Case, before: &Case) -> Result<(), TestCaseError> {
     let scene = case.scene();
-    let pose = case.eye.pose(1000.0);
-    let frame: FrameSetup = scene.frame(pose, case.time);
-    let (fast, _) = case.fast(true, Isa::Detect).render(&frame);
+    let frame: FrameSetup = scene.frame(case.eye.pose(1000.0), case.time);
+    let renderer = case.fast(case.threads, true, Isa::Detect);
+    let (fast, _) = renderer.render(&frame);
     let (classic, _) = Renderer::new(Algorithm::Classic, case.threads)
         .unwrap()
         .render(&frame);
     if let Some(what) = first_disagreement(&fast, &classic) {
         return Err(TestCaseError::fail(format!("fast against classic: {what}")));
     }
-    let (unculled, _) = case.fast(false, Isa::Detect).render(&frame);
+    let (unculled, _) = case.fast(case.threads, false, Isa::Detect).render(&frame);
     prop_assert!(fast == unculled, "occlusion culling changed the image");
-    let (baseline, _) = case.fast(true, Isa::Baseline).render(&frame);
+    let (baseline, _) = case.fast(case.threads, true, Isa::Baseline).render(&frame);
     prop_assert!(fast == baseline, "the baseline build renders another image");
     let other_threads = 3 - case.threads;
+    let (fast_other, _) = case.fast(other_threads, true, Isa::Detect).render(&frame);
+    prop_assert!(
+        fast == fast_other,
+        "the fast image depends on the thread count"
+    );
     let (classic_other, _) = Renderer::new(Algorithm::Classic, other_threads)
         .unwrap()
         .render(&frame);
@@ -379,24 +388,36 @@ fn check(case: &Case) -> Result<(), TestCaseError> {
         classic == classic_other,
         "the classic image depends on the thread count"
     );
+    // The same renderer and buffer after another frame (another size,
+    // clouds and camera): its band schedule, its threads' scratch and the
+    // buffer's record of clear pixels carried over change nothing.
+    let before_scene = before.scene();
+    let before_frame = before_scene.frame(before.eye.pose(1000.0), before.time);
+    let mut reused = FrameBuffer::new(0, 0);
+    renderer.render_into(&before_frame, &mut reused);
+    renderer.render_into(&frame, &mut reused);
+    prop_assert!(
+        fast == reused,
+        "a renderer and buffer reused from another frame"
+    );
     Ok(())
 }
 
 proptest! {
-    // Each case renders five frames of up to 72 × 54 pixels at up to level
-    // 5 (3,125 leaves): about 0.1 s in the release test build. The
-    // CLOUDSLICE_RANDOM_CASES environment variable runs more (a longer
-    // hunt, e.g. 2000, by hand).
+    // Each case renders eight frames of up to 72 × 54 pixels, at up to
+    // level 5 (3,125 leaves) in up to two clouds: about 5 ms in the release
+    // test build. CLOUDSLICE_RANDOM_CASES=N runs N cases instead (a longer
+    // hunt by hand: 20,000 take about two minutes).
     #![proptest_config(ProptestConfig {
         cases: std::env::var("CLOUDSLICE_RANDOM_CASES")
             .ok()
             .and_then(|n| n.parse().ok())
-            .unwrap_or(48),
+            .unwrap_or(256),
         ..ProptestConfig::default()
     })]
 
     #[test]
-    fn fast_agrees_with_classic_on_random_scenes(case in case()) {
-        check(&case)?;
+    fn fast_agrees_with_classic_on_random_scenes((case, before) in (case(), case())) {
+        check(&case, &before)?;
     }
 }
