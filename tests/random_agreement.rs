@@ -29,6 +29,7 @@ use cloudslice::render::Renderer;
 use cloudslice::scene::{Algorithm, FrameSetup, RenderOptions, Scene, Shading};
 use glam::DVec3;
 use proptest::prelude::*;
+use proptest::test_runner::{FileFailurePersistence, RngSeed};
 
 /// Where the camera is: outside the cloud looking at its centre, turned
 /// off it by a few degrees, or inside it looking anywhere.
@@ -403,16 +404,35 @@ fn check(case: &Case, before: &Case) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// The cases' random seed: fixed, so that every run (CI's among them)
+/// draws the same cases and a failure is repeatable;
+/// `CLOUDSLICE_RANDOM_SEED=N` draws others, `=random` new ones each run (a
+/// hunt by hand, with `CLOUDSLICE_RANDOM_CASES`).
+fn rng_seed() -> RngSeed {
+    match std::env::var("CLOUDSLICE_RANDOM_SEED").ok().as_deref() {
+        Some("random") => RngSeed::Random,
+        Some(n) => RngSeed::Fixed(
+            n.parse()
+                .expect("CLOUDSLICE_RANDOM_SEED: a u64 or `random`"),
+        ),
+        None => RngSeed::Fixed(20_261_224),
+    }
+}
+
 proptest! {
     // Each case renders eight frames of up to 72 × 54 pixels, at up to
     // level 5 (3,125 leaves) in up to two clouds: about 5 ms in the release
     // test build. CLOUDSLICE_RANDOM_CASES=N runs N cases instead (a longer
-    // hunt by hand: 20,000 take about two minutes).
+    // hunt by hand: 20,000 take about a minute and a half).
     #![proptest_config(ProptestConfig {
         cases: std::env::var("CLOUDSLICE_RANDOM_CASES")
             .ok()
             .and_then(|n| n.parse().ok())
             .unwrap_or(256),
+        rng_seed: rng_seed(),
+        failure_persistence: Some(Box::new(FileFailurePersistence::Direct(
+            "tests/random_agreement.proptest-regressions",
+        ))),
         ..ProptestConfig::default()
     })]
 
