@@ -23,6 +23,7 @@
 
 use cloudslice::camera::{CameraPose, Projection, ProjectionKind};
 use cloudslice::composite::FrameBuffer;
+use cloudslice::config::CloudConfig;
 use cloudslice::cpu::Isa;
 use cloudslice::fast::FastOptions;
 use cloudslice::render::Renderer;
@@ -35,57 +36,52 @@ use proptest::test_runner::{FileFailurePersistence, RngSeed};
 /// off it by a few degrees, or inside it looking anywhere.
 #[derive(Clone, Debug)]
 enum Eye {
-    /// `distance` base radii from the centre in the direction of
-    /// (`azimuth`, `elevation`) degrees, looking back at the centre turned
-    /// by (`turn`, `tilt`) degrees, rolled `roll`.
-    Outside {
-        distance: f64,
-        azimuth: f64,
-        elevation: f64,
-        turn: f64,
-        tilt: f64,
-        roll: f64,
-    },
-    /// At `position` (base radii, inside the unit ball's bounding cube),
-    /// heading, pitch and roll in degrees.
-    Inside {
-        position: [f64; 3],
-        heading: f64,
-        pitch: f64,
-        roll: f64,
-    },
+    Outside(Outside),
+    Inside(Inside),
+}
+
+/// `distance` base radii from the centre in the direction of (`azimuth`,
+/// `elevation`) degrees, looking back at the centre turned by (`turn`,
+/// `tilt`) degrees, rolled `roll`.
+#[derive(Clone, Debug)]
+struct Outside {
+    distance: f64,
+    azimuth: f64,
+    elevation: f64,
+    turn: f64,
+    tilt: f64,
+    roll: f64,
+}
+
+/// At `position` (base radii, inside the unit ball's bounding cube),
+/// heading, pitch and roll in degrees.
+#[derive(Clone, Debug)]
+struct Inside {
+    position: [f64; 3],
+    heading: f64,
+    pitch: f64,
+    roll: f64,
 }
 
 impl Eye {
+    /// The camera for a first cloud of base radius `radius` at the origin.
     fn pose(&self, radius: f64) -> CameraPose {
-        match *self {
-            Eye::Outside {
-                distance,
-                azimuth,
-                elevation,
-                turn,
-                tilt,
-                roll,
-            } => {
-                let (sa, ca) = azimuth.to_radians().sin_cos();
-                let (se, ce) = elevation.to_radians().sin_cos();
-                let eye = DVec3::new(sa * ce, se, ca * ce) * distance * radius;
+        match self {
+            Eye::Outside(o) => {
+                let (sa, ca) = o.azimuth.to_radians().sin_cos();
+                let (se, ce) = o.elevation.to_radians().sin_cos();
+                let eye = DVec3::new(sa * ce, se, ca * ce) * o.distance * radius;
                 // The attitude of the look back at the centre, then turned.
                 let back = -eye;
                 let heading = back.x.atan2(back.z).to_degrees();
                 let pitch = back.y.atan2(back.x.hypot(back.z)).to_degrees();
-                CameraPose::from_attitude(eye, heading + turn, pitch + tilt, roll)
+                CameraPose::from_attitude(eye, heading + o.turn, pitch + o.tilt, o.roll)
             }
-            Eye::Inside {
-                position,
-                heading,
-                pitch,
-                roll,
-            } => CameraPose::from_attitude(
-                DVec3::from_array(position) * radius,
-                heading,
-                pitch,
-                roll,
+            Eye::Inside(i) => CameraPose::from_attitude(
+                DVec3::from_array(i.position) * radius,
+                i.heading,
+                i.pitch,
+                i.roll,
             ),
         }
     }
@@ -101,77 +97,46 @@ fn eye() -> impl Strategy<Value = Eye> {
             -20.0f64..20.0,
             -180.0f64..180.0
         )
-            .prop_map(
-                |(distance, azimuth, elevation, turn, tilt, roll)| Eye::Outside {
+            .prop_map(|(distance, azimuth, elevation, turn, tilt, roll)| {
+                Eye::Outside(Outside {
                     distance,
                     azimuth,
                     elevation,
                     turn,
                     tilt,
                     roll,
-                }
-            ),
+                })
+            }),
         (
             prop::array::uniform3(-1.0f64..1.0),
             -180.0f64..180.0,
             -85.0f64..85.0,
             -180.0f64..180.0
         )
-            .prop_map(|(position, heading, pitch, roll)| Eye::Inside {
-                position,
-                heading,
-                pitch,
-                roll,
+            .prop_map(|(position, heading, pitch, roll)| {
+                Eye::Inside(Inside {
+                    position,
+                    heading,
+                    pitch,
+                    roll,
+                })
             }),
     ]
 }
 
-/// One cloud of a case: the config's fields, in base radii of the first
-/// cloud (1000 m) where they are lengths.
-#[derive(Clone, Debug)]
-struct Cloud {
-    centre: [f64; 3],
-    radius: f64,
-    levels: u32,
-    child_scale: f64,
-    jitter_deg: f64,
-    flatten: f64,
-    seed: u64,
-    visibility: f64,
-    wind: [f64; 3],
-    evolution: f64,
-}
-
-impl Cloud {
-    fn spec(&self) -> cloudslice::model::CloudSpec {
-        cloudslice::config::CloudConfig {
-            center: self.centre.map(|x| x * 1000.0),
-            radius: self.radius * 1000.0,
-            levels: self.levels,
-            child_scale: self.child_scale,
-            jitter_deg: self.jitter_deg,
-            flatten: self.flatten,
-            seed: self.seed,
-            visibility: self.visibility,
-            wind: self.wind,
-            evolution: self.evolution,
-        }
-        .spec()
-    }
-}
-
 /// The first cloud at the origin with a base radius of 1000 m (where the
-/// eye strategies aim), or a second one anywhere near it.
-fn cloud(first: bool) -> impl Strategy<Value = Cloud> {
+/// eye strategies aim), or a second one anywhere near it; every other field
+/// of `cloud.*` anywhere in its allowed range, or at its default.
+fn cloud(first: bool) -> impl Strategy<Value = CloudConfig> {
     let centre = if first {
         Just([0.0; 3]).boxed()
     } else {
-        prop::array::uniform3(-1.5f64..1.5).boxed()
+        prop::array::uniform3(-1500.0f64..1500.0).boxed()
     };
     let radius = if first {
-        Just(1.0).boxed()
+        Just(1000.0).boxed()
     } else {
-        (0.2f64..1.5).boxed()
+        (200.0f64..1500.0).boxed()
     };
     (
         (
@@ -193,11 +158,11 @@ fn cloud(first: bool) -> impl Strategy<Value = Cloud> {
     )
         .prop_map(
             |(
-                (centre, radius, levels, child_scale),
+                (center, radius, levels, child_scale),
                 (jitter_deg, flatten, seed, visibility),
                 (wind, evolution),
-            )| Cloud {
-                centre,
+            )| CloudConfig {
+                center,
                 radius,
                 levels,
                 child_scale,
@@ -215,7 +180,7 @@ fn cloud(first: bool) -> impl Strategy<Value = Cloud> {
 #[derive(Clone, Debug)]
 struct Case {
     /// The clouds: one, or two that may overlap.
-    clouds: Vec<Cloud>,
+    clouds: Vec<CloudConfig>,
     /// Towards the sun (normalised when used).
     sun: [f64; 3],
     /// Scene time, seconds: the clouds drift and turn.
@@ -316,7 +281,7 @@ impl Case {
                 self.fov_x_deg,
                 self.fov_y_deg,
             ),
-            self.clouds.iter().map(Cloud::spec).collect(),
+            self.clouds.iter().map(CloudConfig::spec).collect(),
             Shading {
                 sun_direction: DVec3::from_array(self.sun).normalize(),
                 ..Shading::default()
