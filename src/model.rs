@@ -533,6 +533,50 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// For every shape `cloud.*` allows (child scale in (0, 1), jitter
+        /// up to 90°, any flattening, seed, turn rate and time), every
+        /// sphere lies inside its parent: `Sphere::bound` is the radius,
+        /// and both renderers prune whole subtrees by it, so a child
+        /// poking out would vanish from both images alike (which no fast ≡
+        /// classic test could see).
+        #[test]
+        fn children_stay_inside_parent_for_any_shape(
+            child_scale in 0.001f64..0.999,
+            jitter_deg in 0.0f64..=90.0,
+            flatten in 0.0f64..=1.0,
+            seed: u64,
+            evolution in -2.0f64..2.0,
+            t in 0.0f64..100.0,
+        ) {
+            let g = CloudGenerator::new(CloudSpec {
+                child_scale,
+                jitter_deg,
+                flatten,
+                seed,
+                evolution,
+                levels: 3,
+                ..spec()
+            });
+            let mut stack = vec![g.root(t)];
+            while let Some(s) = stack.pop() {
+                if s.level == 3 {
+                    continue;
+                }
+                for c in g.children_with(&s, t, |v| v) {
+                    let gap = (c.center - s.center).length() + c.radius;
+                    proptest::prop_assert!(
+                        gap <= s.radius * (1.0 + 1e-12),
+                        "child {} reaches {gap} from the centre of its parent of radius {}",
+                        c.index,
+                        s.radius
+                    );
+                    stack.push(c);
+                }
+            }
+        }
+    }
+
     /// The table spin is the angle `unit(h, 0) · 2π` to within 1e-15.
     #[test]
     fn spin_tables_give_the_angle() {
