@@ -13,7 +13,7 @@
 //!   the baseline build of the hot loops against the one this CPU runs,
 //!   bit for bit (culling and the instruction set change the work, never
 //!   the image);
-//! - each renderer at one thread against two, bit for bit;
+//! - each renderer at one thread against several (up to 4), bit for bit;
 //! - the fast renderer and buffer, after rendering another random case,
 //!   against a fresh one, bit for bit.
 //!
@@ -229,7 +229,7 @@ fn case() -> impl Strategy<Value = Case> {
             prop_oneof![Just(0.0), Just(0.2), 0.01f64..0.9],
             prop_oneof![3 => Just(None), 1 => (0.5f64..4.0).prop_map(Some)],
             prop_oneof![Just(None), (1u32..=24).prop_map(Some)],
-            1usize..=2,
+            1usize..=4,
         ),
     )
         .prop_map(
@@ -341,7 +341,8 @@ fn check(case: &Case, before: &Case) -> Result<(), TestCaseError> {
     prop_assert!(fast == unculled, "occlusion culling changed the image");
     let (baseline, _) = case.fast(case.threads, true, Isa::Baseline).render(&frame);
     prop_assert!(fast == baseline, "the baseline build renders another image");
-    let other_threads = 3 - case.threads;
+    // One thread against several, or several against one.
+    let other_threads = if case.threads == 1 { 3 } else { 1 };
     let (fast_other, _) = case.fast(other_threads, true, Isa::Detect).render(&frame);
     prop_assert!(
         fast == fast_other,
