@@ -21,16 +21,18 @@
 //! `tests/random_agreement.proptest-regressions` and replayed first on
 //! every run.
 
-use cloudslice::camera::{CameraPose, Projection, ProjectionKind};
+use cloudslice::camera::CameraPose;
 use cloudslice::composite::FrameBuffer;
 use cloudslice::config::CloudConfig;
 use cloudslice::cpu::Isa;
 use cloudslice::fast::FastOptions;
 use cloudslice::render::Renderer;
-use cloudslice::scene::{Algorithm, FrameSetup, RenderOptions, Scene, Shading};
+use cloudslice::scene::{Algorithm, FrameSetup, Scene};
 use glam::DVec3;
 use proptest::prelude::*;
-use proptest::test_runner::{FileFailurePersistence, RngSeed};
+
+mod common;
+use common::random;
 
 /// Where the camera is: outside the cloud looking at its centre, turned
 /// off it by a few degrees, or inside it looking anywhere.
@@ -124,58 +126,6 @@ fn eye() -> impl Strategy<Value = Eye> {
     ]
 }
 
-/// The first cloud at the origin with a base radius of 1000 m (where the
-/// eye strategies aim), or a second one anywhere near it; every other field
-/// of `cloud.*` anywhere in its allowed range, or at its default.
-fn cloud(first: bool) -> impl Strategy<Value = CloudConfig> {
-    let centre = if first {
-        Just([0.0; 3]).boxed()
-    } else {
-        prop::array::uniform3(-1500.0f64..1500.0).boxed()
-    };
-    let radius = if first {
-        Just(1000.0).boxed()
-    } else {
-        (200.0f64..1500.0).boxed()
-    };
-    (
-        (
-            centre,
-            radius,
-            0u32..=5,
-            prop_oneof![Just(0.58), 0.2f64..0.95],
-        ),
-        (
-            prop_oneof![Just(0.0), 0.0f64..=90.0],
-            prop_oneof![Just(0.5), 0.0f64..=1.0],
-            any::<u64>(),
-            prop_oneof![Just(5.0), Just(100.0), 20.0f64..20000.0],
-        ),
-        (
-            prop_oneof![Just([0.0; 3]), prop::array::uniform3(-20.0f64..20.0)],
-            prop_oneof![Just(0.0), -0.3f64..0.3],
-        ),
-    )
-        .prop_map(
-            |(
-                (center, radius, levels, child_scale),
-                (jitter_deg, flatten, seed, visibility),
-                (wind, evolution),
-            )| CloudConfig {
-                center,
-                radius,
-                levels,
-                child_scale,
-                jitter_deg,
-                flatten,
-                seed,
-                visibility,
-                wind,
-                evolution,
-            },
-        )
-}
-
 /// One random case: the scene and how to render it.
 #[derive(Clone, Debug)]
 struct Case {
@@ -202,19 +152,8 @@ struct Case {
 fn case() -> impl Strategy<Value = Case> {
     (
         (
-            (cloud(true), prop::option::weighted(0.25, cloud(false))).prop_map(|(a, b)| {
-                let mut clouds = vec![a];
-                clouds.extend(b);
-                clouds
-            }),
-            prop_oneof![
-                Just([-0.45, 0.75, -0.5]),
-                prop::array::uniform3(-1.0f64..1.0).prop_filter("a direction", |v| v
-                    .iter()
-                    .map(|x| x * x)
-                    .sum::<f64>()
-                    > 1e-3)
-            ],
+            random::clouds(5),
+            random::sun(),
             prop_oneof![Just(0.0), 0.0f64..20.0],
         ),
         (
@@ -268,28 +207,17 @@ fn case() -> impl Strategy<Value = Case> {
 
 impl Case {
     fn scene(&self) -> Scene {
-        let kind = if self.angular {
-            ProjectionKind::Angular
-        } else {
-            ProjectionKind::Pinhole
-        };
-        Scene::new(
-            Projection::new(
-                kind,
-                self.width,
-                self.height,
+        random::scene(
+            &self.clouds,
+            random::projection(
+                self.angular,
+                (self.width, self.height),
                 self.fov_x_deg,
                 self.fov_y_deg,
             ),
-            self.clouds.iter().map(CloudConfig::spec).collect(),
-            Shading {
-                sun_direction: DVec3::from_array(self.sun).normalize(),
-                ..Shading::default()
-            },
-            RenderOptions {
-                min_transmittance: self.min_transmittance,
-                lod_pixel_fraction: self.lod_pixel_fraction,
-            },
+            self.sun,
+            self.min_transmittance,
+            self.lod_pixel_fraction,
         )
     }
 
@@ -304,28 +232,6 @@ impl Case {
     }
 }
 
-/// The first pixel where `fast` and `classic` differ by more than the
-/// tolerance of `agreement.rs`, described.
-fn first_disagreement(fast: &FrameBuffer, classic: &FrameBuffer) -> Option<String> {
-    for k in 0..fast.rgba().len() {
-        let (a, b) = (fast.rgba()[k], classic.rgba()[k]);
-        let (za, zb) = (fast.depth()[k], classic.depth()[k]);
-        let colour = (a[3] - b[3]).abs() <= 1e-4 && (0..3).all(|c| (a[c] - b[c]).abs() <= 1e-3);
-        let depth = if za.is_infinite() || zb.is_infinite() {
-            za == zb
-        } else {
-            (za - zb).abs() <= 1e-3 * zb.max(1e-3)
-        };
-        if !(colour && depth) {
-            let (i, j) = (k as u32 % fast.width, k as u32 / fast.width);
-            return Some(format!(
-                "pixel ({i}, {j}): fast rgba {a:?} z {za}, classic rgba {b:?} z {zb}"
-            ));
-        }
-    }
-    None
-}
-
 fn check(case: &Case, before: &Case) -> Result<(), TestCaseError> {
     let scene = case.scene();
     let frame: FrameSetup = scene.frame(case.eye.pose(1000.0), case.time);
@@ -334,7 +240,9 @@ fn check(case: &Case, before: &Case) -> Result<(), TestCaseError> {
     let (classic, _) = Renderer::new(Algorithm::Classic, case.threads)
         .unwrap()
         .render(&frame);
-    if let Some(what) = first_disagreement(&fast, &classic) {
+    let n = fast.rgba().len();
+    let (got, want) = (|k| random::pixel(&fast, k), |k| random::pixel(&classic, k));
+    if let Some(what) = random::first_difference(fast.width, n, got, want) {
         return Err(TestCaseError::fail(format!("fast against classic: {what}")));
     }
     let (unculled, _) = case.fast(case.threads, false, Isa::Detect).render(&frame);
@@ -370,37 +278,12 @@ fn check(case: &Case, before: &Case) -> Result<(), TestCaseError> {
     Ok(())
 }
 
-/// The cases' random seed: fixed, so that every run (CI's among them)
-/// draws the same cases and a failure is repeatable;
-/// `CLOUDSLICE_RANDOM_SEED=N` draws others, `=random` new ones each run (a
-/// hunt by hand, with `CLOUDSLICE_RANDOM_CASES`).
-fn rng_seed() -> RngSeed {
-    match std::env::var("CLOUDSLICE_RANDOM_SEED").ok().as_deref() {
-        Some("random") => RngSeed::Random,
-        Some(n) => RngSeed::Fixed(
-            n.parse()
-                .expect("CLOUDSLICE_RANDOM_SEED: a u64 or `random`"),
-        ),
-        None => RngSeed::Fixed(20_261_224),
-    }
-}
-
 proptest! {
     // Each case renders eight frames of up to 72 × 54 pixels, at up to
     // level 5 (3,125 leaves) in up to two clouds: about 5 ms in the release
     // test build. CLOUDSLICE_RANDOM_CASES=N runs N cases instead (a longer
     // hunt by hand: 20,000 take about a minute and a half).
-    #![proptest_config(ProptestConfig {
-        cases: std::env::var("CLOUDSLICE_RANDOM_CASES")
-            .ok()
-            .and_then(|n| n.parse().ok())
-            .unwrap_or(256),
-        rng_seed: rng_seed(),
-        failure_persistence: Some(Box::new(FileFailurePersistence::Direct(
-            "tests/random_agreement.proptest-regressions",
-        ))),
-        ..ProptestConfig::default()
-    })]
+    #![proptest_config(random::config(256, "tests/random_agreement.proptest-regressions"))]
 
     #[test]
     fn fast_agrees_with_classic_on_random_scenes((case, before) in (case(), case())) {

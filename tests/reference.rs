@@ -7,14 +7,15 @@
 //! arithmetic, the order of compositing, the early exit, or a subtree
 //! pruned by a bound too small for it; this can.
 
-use cloudslice::camera::{CameraPose, Projection, ProjectionKind};
-use cloudslice::composite::FrameBuffer;
+use cloudslice::camera::CameraPose;
 use cloudslice::config::CloudConfig;
 use cloudslice::render::Renderer;
-use cloudslice::scene::{Algorithm, RenderOptions, Scene, Shading};
+use cloudslice::scene::{Algorithm, Scene, Shading};
 use glam::DVec3;
 use proptest::prelude::*;
-use proptest::test_runner::{FileFailurePersistence, RngSeed};
+
+mod common;
+use common::random;
 
 /// One sphere a ray meets: SPEC section 4 steps 1–5.
 struct RefHit {
@@ -110,51 +111,9 @@ struct Case {
     time: f64,
 }
 
-fn cloud(first: bool) -> impl Strategy<Value = CloudConfig> {
-    (
-        if first {
-            Just([0.0; 3]).boxed()
-        } else {
-            prop::array::uniform3(-1500.0f64..1500.0).boxed()
-        },
-        if first {
-            Just(1000.0).boxed()
-        } else {
-            (200.0f64..1500.0).boxed()
-        },
-        0u32..=4,
-        0.2f64..0.95,
-        (0.0f64..=90.0, 0.0f64..=1.0, any::<u64>(), 5.0f64..5000.0),
-        prop_oneof![Just(0.0), -0.3f64..0.3],
-    )
-        .prop_map(
-            |(
-                center,
-                radius,
-                levels,
-                child_scale,
-                (jitter_deg, flatten, seed, visibility),
-                evolution,
-            )| {
-                CloudConfig {
-                    center,
-                    radius,
-                    levels,
-                    child_scale,
-                    jitter_deg,
-                    flatten,
-                    seed,
-                    visibility,
-                    evolution,
-                    ..CloudConfig::default()
-                }
-            },
-        )
-}
-
 fn case() -> impl Strategy<Value = Case> {
     (
-        (cloud(true), prop::option::weighted(0.25, cloud(false))),
+        random::clouds(4),
         (1u32..=40, 1u32..=30, any::<bool>(), 10.0f64..150.0),
         (
             prop::array::uniform3(-3.0f64..3.0),
@@ -173,12 +132,12 @@ fn case() -> impl Strategy<Value = Case> {
     )
         .prop_map(
             |(
-                (first, second),
+                clouds,
                 (width, height, angular, fov_x_deg),
                 (eye, heading, pitch, roll, look_at_cloud),
                 (min_transmittance, sun, time),
             )| Case {
-                clouds: std::iter::once(first).chain(second).collect(),
+                clouds,
                 width,
                 height,
                 // An angular image under 180° tall: the config's rule.
@@ -198,22 +157,17 @@ fn case() -> impl Strategy<Value = Case> {
 
 impl Case {
     fn scene(&self) -> Scene {
-        let kind = if self.angular {
-            ProjectionKind::Angular
-        } else {
-            ProjectionKind::Pinhole
-        };
-        Scene::new(
-            Projection::new(kind, self.width, self.height, self.fov_x_deg, None),
-            self.clouds.iter().map(CloudConfig::spec).collect(),
-            Shading {
-                sun_direction: DVec3::from_array(self.sun).normalize(),
-                ..Shading::default()
-            },
-            RenderOptions {
-                min_transmittance: self.min_transmittance,
-                lod_pixel_fraction: None,
-            },
+        random::scene(
+            &self.clouds,
+            random::projection(
+                self.angular,
+                (self.width, self.height),
+                self.fov_x_deg,
+                None,
+            ),
+            self.sun,
+            self.min_transmittance,
+            None,
         )
     }
 
@@ -260,48 +214,9 @@ fn reference_image(case: &Case, scene: &Scene, pose: CameraPose) -> Vec<([f64; 4
     image
 }
 
-/// The first pixel where `fb` and the reference differ by more than the
-/// tolerance of `agreement.rs` (alpha 1e-4, colour 1e-3, depth 1e-3
-/// relative), described.
-fn first_difference(fb: &FrameBuffer, reference: &[([f64; 4], f64)]) -> Option<String> {
-    for (k, &(want, z_want)) in reference.iter().enumerate() {
-        let got = fb.rgba()[k].map(f64::from);
-        let z = fb.depth()[k] as f64;
-        let colour =
-            (got[3] - want[3]).abs() <= 1e-4 && (0..3).all(|c| (got[c] - want[c]).abs() <= 1e-3);
-        let depth = if z.is_infinite() || z_want.is_infinite() {
-            z == z_want
-        } else {
-            (z - z_want).abs() <= 1e-3 * z_want.max(1e-3)
-        };
-        if !(colour && depth) {
-            let (i, j) = (k as u32 % fb.width, k as u32 / fb.width);
-            return Some(format!(
-                "pixel ({i}, {j}): rendered {got:?} z {z}, reference {want:?} z {z_want}"
-            ));
-        }
-    }
-    None
-}
-
 proptest! {
-    // Fixed seed: every run draws the same cases (see
-    // `random_agreement.rs`); CLOUDSLICE_RANDOM_SEED / _CASES as there.
-    #![proptest_config(ProptestConfig {
-        cases: std::env::var("CLOUDSLICE_RANDOM_CASES")
-            .ok()
-            .and_then(|n| n.parse().ok())
-            .unwrap_or(96),
-        rng_seed: match std::env::var("CLOUDSLICE_RANDOM_SEED").ok().as_deref() {
-            Some("random") => RngSeed::Random,
-            Some(n) => RngSeed::Fixed(n.parse().expect("CLOUDSLICE_RANDOM_SEED: a u64 or `random`")),
-            None => RngSeed::Fixed(20_261_224),
-        },
-        failure_persistence: Some(Box::new(FileFailurePersistence::Direct(
-            "tests/reference.proptest-regressions",
-        ))),
-        ..ProptestConfig::default()
-    })]
+    // A fixed seed: every run draws the same cases (`common::random`).
+    #![proptest_config(random::config(96, "tests/reference.proptest-regressions"))]
 
     /// Both renderers give SPEC section 4's pixels, to the tolerance of
     /// `agreement.rs`, on random scenes of up to 625 spheres a cloud.
@@ -313,7 +228,9 @@ proptest! {
         let frame = scene.frame(pose, case.time);
         for algorithm in [Algorithm::Fast, Algorithm::Classic] {
             let (fb, _) = Renderer::new(algorithm, 2).unwrap().render(&frame);
-            if let Some(what) = first_difference(&fb, &reference) {
+            let n = reference.len();
+            let (got, want) = (|k| random::pixel(&fb, k), |k| reference[k]);
+            if let Some(what) = random::first_difference(fb.width, n, got, want) {
                 return Err(TestCaseError::fail(format!("{algorithm:?}: {what}")));
             }
         }

@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod random;
+
 /// The EXR file's bytes with its `renderTimeMs` value (the only field that
 /// varies between runs of the same config) zeroed.
 pub fn without_render_time(path: &Path) -> Vec<u8> {
