@@ -165,7 +165,7 @@ fn case() -> impl Strategy<Value = Case> {
         ),
         eye(),
         (
-            prop_oneof![Just(0.0), Just(0.2), 0.01f64..0.9],
+            prop_oneof![Just(0.0), Just(0.2), 0.01f64..0.9999],
             prop_oneof![3 => Just(None), 1 => (0.5f64..4.0).prop_map(Some)],
             prop_oneof![Just(None), (1u32..=24).prop_map(Some)],
             1usize..=4,
