@@ -124,9 +124,7 @@ fn case() -> impl Strategy<Value = Case> {
         ),
         (
             prop_oneof![Just(0.0), Just(0.2), 0.01f64..0.9],
-            prop::array::uniform3(-1.0f64..1.0).prop_filter("a direction", |v| {
-                v.iter().map(|x| x * x).sum::<f64>() > 1e-3
-            }),
+            random::sun(),
             prop_oneof![Just(0.0), 0.0f64..20.0],
         ),
     )
@@ -186,13 +184,13 @@ impl Case {
     }
 }
 
-/// The reference image of `case`: every sphere of every cloud's rendered
-/// level, in camera space, against every pixel.
-fn reference_image(case: &Case, scene: &Scene, pose: CameraPose) -> Vec<([f64; 4], f64)> {
+/// The reference image of `scene` from `pose` at time `t`: every sphere
+/// of every cloud's rendered level, in camera space, against every pixel.
+fn reference_image(scene: &Scene, pose: CameraPose, t: f64) -> Vec<([f64; 4], f64)> {
     let mut spheres = Vec::new();
     for g in &scene.clouds {
         let sigma = g.spec.sigma_at_level(g.spec.levels);
-        g.for_each_at_level(g.spec.levels, case.time, |s| {
+        g.for_each_at_level(g.spec.levels, t, |s| {
             spheres.push((pose.world_to_camera(s.center), s.radius, sigma))
         });
     }
@@ -207,7 +205,7 @@ fn reference_image(case: &Case, scene: &Scene, pose: CameraPose) -> Vec<([f64; 4
                 &spheres,
                 sun,
                 &scene.shading,
-                case.min_transmittance,
+                scene.options.min_transmittance,
             ));
         }
     }
@@ -224,7 +222,7 @@ proptest! {
     fn renderers_match_the_brute_force_reference(case in case()) {
         let scene = case.scene();
         let pose = case.pose();
-        let reference = reference_image(&case, &scene, pose);
+        let reference = reference_image(&scene, pose, case.time);
         let frame = scene.frame(pose, case.time);
         for algorithm in [Algorithm::Fast, Algorithm::Classic] {
             let (fb, _) = Renderer::new(algorithm, 2).unwrap().render(&frame);
