@@ -214,10 +214,7 @@ pub fn report(err: &anyhow::Error) -> u8 {
 }
 
 fn check_time(t: f64) -> Result<()> {
-    if !t.is_finite() {
-        bail!("--time {t}: must be a finite number of seconds");
-    }
-    Ok(())
+    Ok(config::check_time("--time", t)?)
 }
 
 /// Output kinds of `cloudslice frame`.

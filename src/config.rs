@@ -951,6 +951,67 @@ fn deser_error(e: &serde_norway::Error, tree: &Value) -> ConfigError {
 /// Most pixels a frame may have ([`Config::validate`]): 8192 × 8192.
 pub const MAX_PIXELS: u64 = 1 << 26;
 
+/// Largest magnitude of a length a config may give, metres: each
+/// coordinate of a position (`camera.position`, `cloud.center`, a
+/// keyframe's `position` and `look_at`), `cloud.radius`,
+/// `cloud.visibility`, and each component of `cloud.wind` (m/s).
+///
+/// SPEC section 3 says only "> 0" or "finite". Past some size the
+/// arithmetic breaks: the tree's child offsets are `f32` (largest
+/// 3.4·10³⁸), and at `cloud.radius` 10³⁹ the fast renderer drew other
+/// spheres than the classic one; squares of lengths overflow `f64` past
+/// 10¹⁵⁴. 10¹² m (seven times the Sun's distance) leaves every product
+/// the renderers form (squares, and squares of squares in the chord's
+/// discriminants) far inside `f64`, and is beyond any scene a flight
+/// simulator draws. `tests/scale.rs` renders a scene at both edges.
+pub const MAX_LENGTH: f64 = 1e12;
+
+/// Smallest `cloud.radius` and `cloud.visibility`, metres (see
+/// [`MAX_LENGTH`]): a micrometre. Below about 10⁻³⁰⁸ the extinction
+/// `σ = −ln 0.02 / S_m` would be infinite, and `σ · 0` at a grazing hit not
+/// a number.
+pub const MIN_LENGTH: f64 = 1e-6;
+
+/// Largest magnitude of a scene time, seconds (`path.keyframes[i].t`,
+/// `--time`): about 32 years. With [`MAX_LENGTH`] it bounds how far the
+/// wind carries a cloud (`wind · t` ≤ 10²¹ m), so that its camera-space
+/// centre stays finite.
+pub const MAX_TIME: f64 = 1e9;
+
+/// `v` normalised, or `None` for the zero vector. Any finite non-zero
+/// vector has a direction: one whose squares overflow (`[1e200, 0, 0]`)
+/// or underflow (`[1e-200, 0, 0]`) is scaled by its largest component
+/// first, where `normalize` alone would give the zero vector or call it
+/// zero. Vectors of ordinary size take `normalize`'s bits.
+pub fn unit_direction(v: [f64; 3]) -> Option<DVec3> {
+    let v = DVec3::from_array(v);
+    let largest = v.abs().max_element();
+    if largest == 0.0 || !largest.is_finite() {
+        return None;
+    }
+    if (1e-100..=1e100).contains(&largest) {
+        Some(v.normalize())
+    } else {
+        Some((v / largest).normalize())
+    }
+}
+
+/// Checks a scene time given outside the config (`--time`, named `what`)
+/// as [`Config::validate`] checks a keyframe's: finite, within
+/// ±[`MAX_TIME`].
+pub fn check_time(what: &str, t: f64) -> Result<(), ConfigError> {
+    let mut c = Check(None);
+    c.time(what, t);
+    c.0.map_or(Ok(()), Err)
+}
+
+/// What [`Check::coords`] allows, as its messages say it.
+pub const ALLOWED_COORD: &str = "allowed [-1e12, 1e12] (metres)";
+/// What [`Check::length`] allows, as its messages say it.
+pub const ALLOWED_LENGTH: &str = "allowed [1e-6, 1e12] (metres)";
+/// What [`Check::time`] allows, as its messages say it.
+pub const ALLOWED_TIME: &str = "allowed [-1e9, 1e9] (seconds)";
+
 /// Collects the first rule violation while walking the config.
 struct Check(Option<ConfigError>);
 
@@ -1001,6 +1062,28 @@ impl Check {
         }
     }
 
+    /// A position or velocity: each component finite and within
+    /// ±[`MAX_LENGTH`].
+    fn coords(&mut self, path: &str, v: [f64; 3]) {
+        for (k, x) in v.iter().enumerate() {
+            self.float(&format!("{path}[{k}]"), *x, ALLOWED_COORD, |x| {
+                x.abs() <= MAX_LENGTH
+            });
+        }
+    }
+
+    /// A length: within [[`MIN_LENGTH`], [`MAX_LENGTH`]].
+    fn length(&mut self, path: &str, v: f64) {
+        self.float(path, v, ALLOWED_LENGTH, |x| {
+            (MIN_LENGTH..=MAX_LENGTH).contains(&x)
+        });
+    }
+
+    /// A scene time: within ±[`MAX_TIME`].
+    fn time(&mut self, path: &str, v: f64) {
+        self.float(path, v, ALLOWED_TIME, |x| x.abs() <= MAX_TIME);
+    }
+
     fn color(&mut self, path: &str, v: [f64; 3]) {
         for (k, x) in v.iter().enumerate() {
             self.float(&format!("{path}[{k}]"), *x, "allowed >= 0", |x| x >= 0.0);
@@ -1016,10 +1099,8 @@ impl Check {
 }
 
 fn check_cloud(c: &mut Check, p: &str, cloud: &CloudConfig) {
-    c.vec3(&format!("{p}.center"), cloud.center);
-    c.float(&format!("{p}.radius"), cloud.radius, "allowed > 0", |x| {
-        x > 0.0
-    });
+    c.coords(&format!("{p}.center"), cloud.center);
+    c.length(&format!("{p}.radius"), cloud.radius);
     c.int(&format!("{p}.levels"), cloud.levels, 0, MAX_LEVEL);
     c.float(
         &format!("{p}.child_scale"),
@@ -1039,13 +1120,8 @@ fn check_cloud(c: &mut Check, p: &str, cloud: &CloudConfig) {
         "allowed [0, 1]",
         |x| (0.0..=1.0).contains(&x),
     );
-    c.float(
-        &format!("{p}.visibility"),
-        cloud.visibility,
-        "allowed > 0 (metres)",
-        |x| x > 0.0,
-    );
-    c.vec3(&format!("{p}.wind"), cloud.wind);
+    c.length(&format!("{p}.visibility"), cloud.visibility);
+    c.coords(&format!("{p}.wind"), cloud.wind);
     c.finite(&format!("{p}.evolution"), cloud.evolution);
 }
 
@@ -1102,7 +1178,7 @@ impl Config {
             }
             None => {}
         }
-        c.vec3("camera.position", cam.position);
+        c.coords("camera.position", cam.position);
         c.finite("camera.heading_deg", cam.heading_deg);
         c.finite("camera.pitch_deg", cam.pitch_deg);
         c.finite("camera.roll_deg", cam.roll_deg);
@@ -1114,7 +1190,7 @@ impl Config {
 
         let sh = &self.shading;
         c.vec3("shading.sun_direction", sh.sun_direction);
-        if c.0.is_none() && DVec3::from_array(sh.sun_direction).length() == 0.0 {
+        if c.0.is_none() && unit_direction(sh.sun_direction).is_none() {
             c.fail(
                 "shading.sun_direction",
                 show_vec(sh.sun_direction),
@@ -1153,7 +1229,7 @@ impl Config {
         let mut prev: Option<f64> = None;
         for (i, k) in p.keyframes.iter().enumerate() {
             let kp = format!("path.keyframes[{i}]");
-            c.finite(&format!("{kp}.t"), k.t);
+            c.time(&format!("{kp}.t"), k.t);
             if let Some(pt) = prev {
                 if k.t.is_finite() && k.t <= pt {
                     c.fail(
@@ -1164,7 +1240,7 @@ impl Config {
                 }
             }
             prev = Some(k.t);
-            c.vec3(&format!("{kp}.position"), k.position);
+            c.coords(&format!("{kp}.position"), k.position);
             for (name, v) in [
                 ("heading_deg", k.heading_deg),
                 ("pitch_deg", k.pitch_deg),
@@ -1176,7 +1252,7 @@ impl Config {
             }
             match k.look_at {
                 Some(l) => {
-                    c.vec3(&format!("{kp}.look_at"), l);
+                    c.coords(&format!("{kp}.look_at"), l);
                     if c.0.is_none() && l == k.position {
                         c.fail(
                             &format!("{kp}.look_at"),
@@ -1261,13 +1337,9 @@ impl Config {
     /// normalised (SPEC 4 step 5) and the render options (SPEC 4 step 7).
     pub fn scene(&self) -> Scene {
         let sh = &self.shading;
-        let sun = DVec3::from_array(sh.sun_direction);
         let shading = Shading {
-            sun_direction: if sun.length() > 0.0 {
-                sun.normalize()
-            } else {
-                Shading::default().sun_direction
-            },
+            sun_direction: unit_direction(sh.sun_direction)
+                .unwrap_or(Shading::default().sun_direction),
             sun_color: sh.sun_color,
             ambient_color: sh.ambient_color,
             albedo: sh.albedo,
@@ -1518,6 +1590,31 @@ mod tests {
         has(&e, &["YAML syntax error in test.yaml at line", "column"]);
     }
 
+    /// Every finite non-zero sun direction has its direction, however
+    /// large or small its components; ordinary ones keep `normalize`'s bits.
+    #[test]
+    fn sun_directions_of_any_size_normalise() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        for (v, want) in [
+            ([1e200, 0.0, 0.0], DVec3::X),
+            ([0.0, -1e-200, 0.0], DVec3::NEG_Y),
+            ([1e-300, 0.0, 1e-300], DVec3::new(h, 0.0, h)),
+            ([3e250, 0.0, -3e250], DVec3::new(h, 0.0, -h)),
+        ] {
+            let got = unit_direction(v).unwrap();
+            assert!((got - want).length() < 1e-15, "{v:?}: {got}");
+        }
+        let v = [-0.45, 0.75, -0.5];
+        assert_eq!(unit_direction(v), Some(DVec3::from_array(v).normalize()));
+        assert_eq!(unit_direction([0.0; 3]), None);
+        let cfg = parse(
+            DEFAULT_YAML,
+            "d",
+            &["shading.sun_direction=[1e200, 0, 0]".into()],
+        );
+        assert_eq!(cfg.unwrap().scene().shading.sun_direction, DVec3::X);
+    }
+
     /// Each side within its range, but not both at their largest.
     #[test]
     fn too_many_pixels_names_both_sides() {
@@ -1557,13 +1654,43 @@ mod tests {
                 &["camera.position[1] = NaN", "finite"],
             ),
             ("cloud.radius=.nan", &["cloud.radius = NaN", "finite"]),
-            ("cloud.radius=0", &["cloud.radius = 0", "> 0"]),
+            ("cloud.radius=0", &["cloud.radius = 0", "[1e-6, 1e12]"]),
+            (
+                "cloud.radius=1e39",
+                &[
+                    "cloud.radius = 1000000000000000000000000000000000000000",
+                    "[1e-6, 1e12] (metres)",
+                ],
+            ),
+            (
+                "camera.position=[0, 0, -2e12]",
+                &["camera.position[2] = -2000000000000", "[-1e12, 1e12]"],
+            ),
+            (
+                "cloud.center=[1e13, 0, 0]",
+                &["cloud.center[0] = 10000000000000", "[-1e12, 1e12]"],
+            ),
+            (
+                "path.keyframes[1].t=2e9",
+                &["path.keyframes[1].t = 2000000000", "[-1e9, 1e9] (seconds)"],
+            ),
+            (
+                "path.keyframes[2].position=[0, 0, 1e300]",
+                &["path.keyframes[2].position[2]", "[-1e12, 1e12]"],
+            ),
             ("cloud.levels=14", &["cloud.levels = 14", "0..=12"]),
             ("cloud.child_scale=1", &["cloud.child_scale = 1", "(0, 1)"]),
             ("cloud.jitter_deg=91", &["cloud.jitter_deg = 91", "[0, 90]"]),
             ("cloud.flatten=-0.1", &["cloud.flatten = -0.1", "[0, 1]"]),
-            ("cloud.visibility=0", &["cloud.visibility = 0", "> 0"]),
+            (
+                "cloud.visibility=0",
+                &["cloud.visibility = 0", "[1e-6, 1e12]"],
+            ),
             ("cloud.wind=[0, 0, .inf]", &["cloud.wind[2] = inf"]),
+            (
+                "cloud.wind=[0, -2e12, 0]",
+                &["cloud.wind[1] = -2000000000000", "[-1e12, 1e12]"],
+            ),
             ("cloud.evolution=.nan", &["cloud.evolution = NaN"]),
             (
                 "extra_clouds=[{levels: 13}]",
@@ -1623,6 +1750,15 @@ mod tests {
         ]
         .map(String::from);
         parse(DEFAULT_YAML, "d", &ok).unwrap();
+        // The edges of the lengths and times are allowed.
+        let edges = [
+            "cloud.radius=1e-6",
+            "cloud.visibility=1e12",
+            "camera.position=[-1e12, 1e12, 0]",
+            "path.keyframes[4].t=1e9",
+        ]
+        .map(String::from);
+        parse(DEFAULT_YAML, "d", &edges).unwrap();
         let tall = ["camera.projection=angular", "camera.fov_x_deg=360"].map(String::from);
         let e = parse(DEFAULT_YAML, "d", &tall).unwrap_err().to_string();
         has(&e, &["camera.fov_y_deg", "(0, 180)"]);

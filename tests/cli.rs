@@ -109,9 +109,12 @@ fn frame_rejects_unknown_extension_and_bad_flags() {
         "{err}"
     );
     assert!(!d.join("f.jpg").exists());
-    let o = run(d, &["frame", "--time", "nan", "-o", "f.exr"]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("--time"), "{}", stderr(&o));
+    for (t, rule) in [("nan", "finite"), ("2e9", "allowed [-1e9, 1e9] (seconds)")] {
+        let o = run(d, &["frame", "--time", t, "-o", "f.exr"]);
+        assert_eq!(o.status.code(), Some(2), "--time {t}");
+        let err = stderr(&o);
+        assert!(err.contains("--time") && err.contains(rule), "{err}");
+    }
     let o = run(d, &["frame", "--algorithm", "magic", "-o", "f.exr"]);
     assert!(!o.status.success());
     assert!(!stderr(&o).contains("panicked"));
