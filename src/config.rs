@@ -544,6 +544,7 @@ pub fn parse(text: &str, file_label: &str, sets: &[String]) -> Result<Config, Co
     let mut tree: Value = if text.trim().is_empty() {
         Value::Mapping(Default::default())
     } else {
+        check_flow_depth(text, file_label)?;
         serde_norway::from_str(text).map_err(|e| syntax_error(&e, file_label))?
     };
     if tree.is_null() {
@@ -579,6 +580,67 @@ pub fn parse(text: &str, file_label: &str, sets: &[String]) -> Result<Config, Co
         serde_norway::from_str(&effective).map_err(|e| locate(deser_error(&e, &tree)))?;
     config.validate().map_err(locate)?;
     Ok(config)
+}
+
+/// Deepest nesting of flow collections (`[` and `{`) a config may have
+/// ([`check_flow_depth`]); a config needs 3 (`keyframes: [{position: [..]}]`).
+pub const MAX_FLOW_DEPTH: usize = 64;
+
+/// Rejects text whose flow collections nest deeper than
+/// [`MAX_FLOW_DEPTH`], naming the line and column where it goes too deep.
+///
+/// The YAML parser rejects such nesting itself, past its recursion limit,
+/// but only after scanning the whole text in time quadratic in the depth:
+/// a 400 kB line of `[` took two minutes to be refused. Brackets inside
+/// quoted scalars and comments are not counted; one inside a plain scalar
+/// is, which can only turn a text with 64 unclosed brackets in a string
+/// into this error.
+fn check_flow_depth(text: &str, file: &str) -> Result<(), ConfigError> {
+    let (mut depth, mut line, mut column) = (0usize, 1usize, 0usize);
+    let mut quote: Option<char> = None;
+    let mut comment = false;
+    let mut previous = '\n';
+    let mut chars = text.chars().peekable();
+    while let Some(ch) = chars.next() {
+        column += 1;
+        match (quote, ch) {
+            (_, '\n') => {
+                (line, column, comment) = (line + 1, 0, false);
+            }
+            _ if comment => {}
+            // Inside "...": a backslash escapes the next character.
+            (Some('"'), '\\') => {
+                chars.next();
+                column += 1;
+            }
+            // Inside '...': '' is a quote, a lone ' ends the scalar.
+            (Some('\''), '\'') if chars.peek() == Some(&'\'') => {
+                chars.next();
+                column += 1;
+            }
+            (Some(q), c) if c == q => quote = None,
+            (Some(_), _) => {}
+            (None, '"' | '\'') => quote = Some(ch),
+            (None, '#') if previous.is_whitespace() => comment = true,
+            (None, '[' | '{') => {
+                depth += 1;
+                if depth > MAX_FLOW_DEPTH {
+                    return Err(ConfigError::Syntax {
+                        file: file.to_string(),
+                        line: Some(line),
+                        column: Some(column),
+                        message: format!(
+                            "flow collections ([ ] and {{ }}) nested deeper than {MAX_FLOW_DEPTH}"
+                        ),
+                    });
+                }
+            }
+            (None, ']' | '}') => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        previous = ch;
+    }
+    Ok(())
 }
 
 fn syntax_error(e: &serde_norway::Error, file: &str) -> ConfigError {
@@ -681,6 +743,7 @@ pub fn parse_set(arg: &str) -> Result<(Vec<Segment>, Value), ConfigError> {
     if !matches!(segments.first(), Some(Segment::Key(_))) {
         return Err(bad("PATH must start with a field name".into()));
     }
+    check_flow_depth(value, "VALUE").map_err(|e| bad(format!("VALUE is not valid YAML: {e}")))?;
     let value: Value = serde_norway::from_str(value).map_err(|e| {
         let msg = e.to_string();
         bad(format!("VALUE is not valid YAML: {msg}"))
@@ -1588,6 +1651,41 @@ mod tests {
     fn syntax_error_has_line_and_column() {
         let e = err("cloud:\n  radius: [1, 2\nimage: {\n", &[]);
         has(&e, &["YAML syntax error in test.yaml at line", "column"]);
+    }
+
+    /// Deep flow nesting is refused before the parser's quadratic scan,
+    /// where it goes too deep; brackets in quotes and comments are not
+    /// nesting.
+    #[test]
+    fn deep_flow_nesting_is_refused_where_it_goes_too_deep() {
+        let deep = format!("image: {}{}\n", "[".repeat(200_000), "]".repeat(200_000));
+        let e = err(&format!("cloud:\n  levels: 3\n{deep}"), &[]);
+        has(
+            &e,
+            &[
+                "YAML syntax error in test.yaml at line 3 column 72",
+                "deeper than 64",
+            ],
+        );
+        let set = format!("cloud.center={}", "[".repeat(100_000));
+        let e = err("", &[&set]);
+        has(
+            &e,
+            &[
+                "bad --set `cloud.center=[[[",
+                "line 1 column 65",
+                "deeper than 64",
+            ],
+        );
+        let e = err("output:\n  name: {a: [{b: [[[[", &[]);
+        assert!(!e.contains("deeper"), "{e}");
+        let brackets = "[".repeat(100);
+        let text = format!(
+            "output:\n  name: \"{brackets}\\\"{brackets}\"  # {brackets}\n  dir: '{brackets}''{brackets}'\n"
+        );
+        let cfg = parse(&text, "test.yaml", &[]).unwrap();
+        assert_eq!(cfg.output.name.unwrap(), format!("{brackets}\"{brackets}"));
+        assert_eq!(cfg.output.dir.unwrap(), format!("{brackets}'{brackets}"));
     }
 
     /// Every finite non-zero sun direction has its direction, however
