@@ -1316,11 +1316,14 @@ impl Config {
             match k.look_at {
                 Some(l) => {
                     c.coords(&format!("{kp}.look_at"), l);
-                    if c.0.is_none() && l == k.position {
+                    if c.0.is_none() && crate::path::look_at_too_close(k.position, l) {
                         c.fail(
                             &format!("{kp}.look_at"),
                             show_vec(l),
-                            "must differ from the keyframe's position",
+                            format!(
+                                "must lie farther from the keyframe's position {} than 1e-9 × (1 + |position|)",
+                                show_vec(k.position)
+                            ),
                         );
                     }
                 }
@@ -1771,6 +1774,13 @@ mod tests {
             (
                 "path.keyframes[1].t=2e9",
                 &["path.keyframes[1].t = 2000000000", "[-1e9, 1e9] (seconds)"],
+            ),
+            (
+                "path.keyframes=[{t: 0, position: [1e12, 0, 0], look_at: [1e12, 0, 1e-4]}]",
+                &[
+                    "path.keyframes[0].look_at = [1000000000000, 0, 0.0001]",
+                    "farther from the keyframe's position",
+                ],
             ),
             (
                 "path.keyframes[2].position=[0, 0, 1e300]",

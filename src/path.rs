@@ -63,7 +63,7 @@ pub enum PathError {
     #[error("path.keyframes[{0}] gives look_at and heading_deg/pitch_deg; give one or the other (roll_deg may go with look_at)")]
     LookAtAndAngles(usize),
     /// `look_at` equals the position.
-    #[error("path.keyframes[{0}].look_at is the keyframe's own position; the view direction is undefined")]
+    #[error("path.keyframes[{0}].look_at is at the keyframe's own position (within 1e-9 × (1 + |position|)); the view direction is undefined")]
     LookAtSelf(usize),
 }
 
@@ -103,6 +103,19 @@ pub fn attitude_of(forward: DVec3) -> (f64, f64) {
     (heading, pitch)
 }
 
+/// Whether `look_at` lies too close to `position` to give a view
+/// direction: within 10⁻⁹ of `1 + |position|` (metres), where the
+/// difference of the two keeps too few bits of either to point anywhere
+/// in particular. [`crate::config::Config::validate`] applies the same
+/// rule, so a config it accepts always gives a path.
+pub fn look_at_too_close(position: [f64; 3], look_at: [f64; 3]) -> bool {
+    let eye = DVec3::from_array(position);
+    (DVec3::from_array(look_at) - eye).length() <= LOOK_AT_MIN_RELATIVE * (1.0 + eye.length())
+}
+
+/// The relative distance of [`look_at_too_close`].
+pub const LOOK_AT_MIN_RELATIVE: f64 = 1e-9;
+
 fn finite(index: usize, field: &'static str, value: f64) -> Result<f64, PathError> {
     if value.is_finite() {
         Ok(value)
@@ -137,11 +150,10 @@ fn key_pose(index: usize, k: &KeyframeConfig) -> Result<CameraPose, PathError> {
             {
                 finite(index, name, *c)?;
             }
-            let d = DVec3::from_array(target) - eye;
-            if d.length() <= 1e-9 * (1.0 + eye.length()) {
+            if look_at_too_close(k.position, target) {
                 return Err(PathError::LookAtSelf(index));
             }
-            let (h, p) = attitude_of(d);
+            let (h, p) = attitude_of(DVec3::from_array(target) - eye);
             Ok(CameraPose::from_attitude(eye, h, p, roll))
         }
         None => {
@@ -477,5 +489,128 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("path.fps"), "{e}");
+    }
+
+    mod props {
+        use super::*;
+        use proptest::prelude::*;
+
+        /// A keyframe at `t`: heading, pitch and roll anywhere (up to ±10⁴°),
+        /// or a look_at point any distance away in any direction.
+        fn keyframe(t: f64) -> impl Strategy<Value = KeyframeConfig> {
+            let coord = prop_oneof![-1e4f64..1e4, -1e12f64..1e12];
+            let angle = -1e4f64..1e4;
+            (
+                prop::array::uniform3(coord),
+                prop::option::of((angle.clone(), angle.clone())),
+                prop::option::of(angle),
+                (prop::array::uniform3(-1.0f64..1.0), -3.0f64..6.0),
+            )
+                .prop_filter_map(
+                    "a look_at off the position",
+                    move |(p, hp, roll, (dir, lg))| {
+                        let look_at = match hp {
+                            Some(_) => None,
+                            None => {
+                                let d = DVec3::from_array(dir);
+                                let target = DVec3::from_array(p) + d * 10f64.powf(lg);
+                                (d.length() > 1e-3 && target != DVec3::from_array(p))
+                                    .then_some(target.to_array())?
+                                    .into()
+                            }
+                        };
+                        Some(KeyframeConfig {
+                            t,
+                            position: p,
+                            heading_deg: hp.map(|x| x.0),
+                            pitch_deg: hp.map(|x| x.1),
+                            roll_deg: roll,
+                            look_at,
+                        })
+                    },
+                )
+        }
+
+        /// One to six keyframes, from any start, apart by a microsecond to
+        /// a hundred seconds.
+        fn keyframes() -> impl Strategy<Value = Vec<KeyframeConfig>> {
+            (
+                -1e6f64..1e6,
+                prop::collection::vec(prop_oneof![1e-6f64..1e-3, 1e-2f64..100.0], 0..6),
+            )
+                .prop_flat_map(|(t0, gaps)| {
+                    let times: Vec<f64> = std::iter::once(t0)
+                        .chain(gaps.iter().scan(t0, |t, g| {
+                            *t += g;
+                            Some(*t)
+                        }))
+                        .collect();
+                    times.into_iter().map(keyframe).collect::<Vec<_>>()
+                })
+                .prop_filter("strictly increasing times", |ks| {
+                    ks.windows(2).all(|w| w[0].t < w[1].t)
+                })
+        }
+
+        fn orthonormal(p: &CameraPose) -> bool {
+            let axes = [p.right, p.up, p.forward];
+            let unit = axes.iter().all(|a| (a.length() - 1.0).abs() < 1e-9);
+            let square = p.right.dot(p.up).abs() < 1e-9
+                && p.up.dot(p.forward).abs() < 1e-9
+                && p.forward.dot(p.right).abs() < 1e-9;
+            // Right-handed as SPEC section 1's axes: right × up = forward.
+            let handed = (p.right.cross(p.up) - p.forward).length() < 1e-9;
+            unit && square && handed
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig {
+                cases: 512,
+                failure_persistence: None,
+                rng_seed: proptest::test_runner::RngSeed::Fixed(20261224),
+                ..ProptestConfig::default()
+            })]
+
+            /// Any keyframes `validate` allows give a path whose every pose
+            /// is finite and a rotation, which passes through each keyframe
+            /// exactly, and whose eye between two keyframes stays near them.
+            #[test]
+            fn any_valid_path_gives_rotations_through_its_keyframes(
+                keys in keyframes(),
+                fps in prop_oneof![Just(30.0), 1e-3f64..1000.0],
+                probes in prop::collection::vec(-0.2f64..1.2, 8),
+            ) {
+                let path = PathConfig { fps, keyframes: keys.clone() };
+                let cfg = crate::config::Config { path: path.clone(), ..Default::default() };
+                prop_assume!(cfg.validate().is_ok());
+                let p = FlightPath::new(&path, &cfg.camera).unwrap();
+                for (i, k) in keys.iter().enumerate() {
+                    let got = p.pose_at(k.t);
+                    prop_assert_eq!(got, key_pose(i, k).unwrap(), "keyframe {}", i);
+                }
+                let (t0, t1) = (p.start_time(), p.end_time());
+                let frames = p.frame_count();
+                let samples = probes.iter().map(|u| t0 + (t1 - t0) * u)
+                    .chain([0, 1, frames / 2, frames.saturating_sub(1)].map(|i| p.time_of(i)));
+                for t in samples {
+                    let pose = p.pose_at(t);
+                    prop_assert!(pose.eye.is_finite(), "t {}: eye {}", t, pose.eye);
+                    prop_assert!(orthonormal(&pose), "t {}: {:?}", t, pose);
+                    // Between keys s and s + 1 the centripetal curve keeps
+                    // within its four points' reach.
+                    let s = keys.partition_point(|k| k.t <= t).clamp(1, keys.len()) - 1;
+                    let at = |i: usize| DVec3::from_array(keys[i.min(keys.len() - 1)].position);
+                    let p1 = at(s);
+                    let reach = [s.saturating_sub(1), s + 1, s + 2]
+                        .map(|i| (at(i) - p1).length())
+                        .into_iter()
+                        .fold(0.0, f64::max);
+                    prop_assert!(
+                        (pose.eye - p1).length() <= 2.0 * reach * (1.0 + 1e-12) + 1e-9 * p1.length(),
+                        "t {}: eye {} is {} from key {} (reach {})", t, pose.eye, (pose.eye - p1).length(), s, reach
+                    );
+                }
+            }
+        }
     }
 }
