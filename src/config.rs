@@ -1352,7 +1352,16 @@ impl Config {
             let ext = Path::new(video)
                 .extension()
                 .map(|e| e.to_string_lossy().to_ascii_lowercase());
-            if !matches!(ext.as_deref(), Some("mp4" | "mov" | "mkv")) {
+            if video.contains('/') {
+                // Written into output.dir: a sub-folder that did not exist
+                // failed only once every frame was rendered, and `..`
+                // wrote outside the folder.
+                c.fail(
+                    "output.video",
+                    format!("{video:?}"),
+                    "must be a file name, without '/' (the video is written in output.dir)",
+                );
+            } else if !matches!(ext.as_deref(), Some("mp4" | "mov" | "mkv")) {
                 c.fail(
                     "output.video",
                     format!("{video:?}"),
@@ -1837,6 +1846,10 @@ mod tests {
             ("output.padding=10", &["output.padding = 10", "1..=9"]),
             ("output.crf=52", &["output.crf = 52", "0..=51"]),
             ("output.video=out.avi", &["output.video", "mp4, mov, mkv"]),
+            (
+                "output.video=../up.mp4",
+                &["output.video = \"../up.mp4\"", "without '/'"],
+            ),
             ("output.name=a/b", &["output.name", "'/'"]),
             ("output.name=''", &["output.name", "non-empty"]),
             ("timing.budget_ms=0", &["timing.budget_ms = 0", "> 0"]),
