@@ -1340,11 +1340,13 @@ impl Config {
 
         let o = &self.output;
         if let Some(name) = &o.name {
-            if name.is_empty() || name.contains('/') {
+            // Also the default folder's name (out/NAME): `..` would be
+            // the working folder.
+            if name.is_empty() || name.contains('/') || name == "." || name == ".." {
                 c.fail(
                     "output.name",
                     format!("{name:?}"),
-                    "must be non-empty and contain no '/'",
+                    "must be non-empty, contain no '/' and be neither '.' nor '..'",
                 );
             }
         }
@@ -1852,6 +1854,10 @@ mod tests {
             ),
             ("output.name=a/b", &["output.name", "'/'"]),
             ("output.name=''", &["output.name", "non-empty"]),
+            (
+                "output.name=..",
+                &["output.name = \"..\"", "neither '.' nor '..'"],
+            ),
             ("timing.budget_ms=0", &["timing.budget_ms = 0", "> 0"]),
             (
                 "pipeline.channel_capacity=0",
