@@ -266,10 +266,13 @@ pub fn frame(a: &FrameArgs) -> Result<()> {
                 pose,
                 render_ms,
                 compression: cfg.output.exr_compression,
+                digest: cfg.frames_digest(),
             };
             output::write_exr(&a.output, &fb, &meta)?;
         }
-        FrameKind::Png => output::write_png(&a.output, &fb, cfg.shading.sky_color)?,
+        FrameKind::Png => {
+            output::write_png(&a.output, &fb, cfg.shading.sky_color, cfg.frames_digest())?
+        }
     }
     let spheres: u64 = cfg.cloud_specs().iter().map(|c| c.sphere_count()).sum();
     eprintln!(

@@ -1409,6 +1409,39 @@ impl Config {
         )
     }
 
+    /// A digest of everything that decides a rendered frame's pixels and
+    /// which frame a file number is: the image, camera, clouds, shading,
+    /// the algorithm, the early exit, level of detail, the flight path,
+    /// `output.start_number` and the crate version (FNV-1a over their
+    /// JSON, 64 bits). Not in it, because no pixel depends on them: the
+    /// thread count and band width (the frames are the same bit for bit,
+    /// tested), the outputs' other fields, `timing` and `pipeline`.
+    ///
+    /// Written into every frame file (EXR `comments`, a PNG `tEXt`
+    /// chunk), so that `--resume` skips only frames this config made.
+    pub fn frames_digest(&self) -> u64 {
+        let r = &self.render;
+        let recipe = serde_json::json!({
+            "version": env!("CARGO_PKG_VERSION"),
+            "image": self.image,
+            "camera": self.camera,
+            "cloud": self.cloud,
+            "extra_clouds": self.extra_clouds,
+            "shading": self.shading,
+            "algorithm": r.algorithm,
+            "min_transmittance": r.min_transmittance,
+            "lod_pixel_fraction": r.lod_pixel_fraction,
+            "path": self.path,
+            "start_number": self.output.start_number,
+        });
+        // serde_json writes object keys sorted and floats in their
+        // shortest round-trip form: the same config gives the same text.
+        let text = serde_json::to_vec(&recipe).expect("a config serialises");
+        text.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    }
+
     /// The scene of this config: projection, the clouds (`cloud` then
     /// `extra_clouds`, SPEC section 3), shading with the sun direction
     /// normalised (SPEC 4 step 5) and the render options (SPEC 4 step 7).
@@ -1700,6 +1733,46 @@ mod tests {
         let cfg = parse(&text, "test.yaml", &[]).unwrap();
         assert_eq!(cfg.output.name.unwrap(), format!("{brackets}\"{brackets}"));
         assert_eq!(cfg.output.dir.unwrap(), format!("{brackets}'{brackets}"));
+    }
+
+    /// The frames digest follows what decides the pixels and nothing else.
+    #[test]
+    fn frames_digest_follows_the_pixels() {
+        let digest = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            parse(DEFAULT_YAML, "d", &sets).unwrap().frames_digest()
+        };
+        let base = digest(&[]);
+        assert_eq!(base, digest(&[]), "the same config, the same digest");
+        for same in [
+            "render.threads=1",
+            "render.band_width=8",
+            "output.video=other.mkv",
+            "output.png=true",
+            "output.crf=30",
+            "output.exr_compression=rle",
+            "output.dir=/elsewhere",
+            "timing.budget_ms=40",
+            "pipeline.channel_capacity=2",
+        ] {
+            assert_eq!(digest(&[same]), base, "{same}");
+        }
+        for other in [
+            "image.width=801",
+            "camera.fov_x_deg=61",
+            "cloud.levels=7",
+            "cloud.seed=2",
+            "extra_clouds[0].radius=300",
+            "shading.albedo=[0.8, 0.9, 0.9]",
+            "render.algorithm=classic",
+            "render.min_transmittance=0.1",
+            "render.lod_pixel_fraction=4",
+            "path.fps=24",
+            "path.keyframes[1].t=2.5",
+            "output.start_number=0",
+        ] {
+            assert_ne!(digest(&[other]), base, "{other}");
+        }
     }
 
     /// Every finite non-zero sun direction has its direction, however

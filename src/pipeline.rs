@@ -58,7 +58,9 @@ use crate::fast::FastOptions;
 use crate::frames::FrameRange;
 use crate::output::sequence::SequenceNames;
 use crate::output::video::{find_ffmpeg, VideoError, VideoOptions, VideoWriter};
-use crate::output::{is_complete_exr, write_exr, write_png, FrameMeta, OutputError};
+use crate::output::{
+    check_exr, check_png, is_complete_exr, write_exr, write_png, FrameFile, FrameMeta, OutputError,
+};
 use crate::path::{FlightPath, PathError};
 use crate::render::{RenderError, Renderer};
 use crate::scene::RenderStats;
@@ -405,17 +407,37 @@ pub fn run(
     let out = &config.output;
     let file_outputs = out.exr || out.png;
     let mut resumed = 0;
+    let digest = config.frames_digest();
     if opts.resume {
         if file_outputs {
             let before = frames.len();
+            // A frame is done when each enabled file of it is complete and
+            // carries this config's digest: a frame made with another
+            // config (an edited cloud, another image size) is made again,
+            // so that the sequence is never a mix of two configs.
+            let mut made_otherwise = 0;
             frames.retain(|&n| {
-                let exr_done = !out.exr || is_complete_exr(&names.frame_path(n, "exr"));
-                let png_done = !out.png
-                    || std::fs::metadata(names.frame_path(n, "png"))
-                        .is_ok_and(|m| m.is_file() && m.len() > 0);
-                !(exr_done && png_done)
+                let states = [
+                    out.exr.then(|| check_exr(&names.frame_path(n, "exr"))),
+                    out.png.then(|| check_png(&names.frame_path(n, "png"))),
+                ];
+                let done = states
+                    .iter()
+                    .flatten()
+                    .all(|s| *s == FrameFile::Complete(Some(digest)));
+                let other = states
+                    .iter()
+                    .flatten()
+                    .any(|s| matches!(s, FrameFile::Complete(d) if *d != Some(digest)));
+                made_otherwise += other as usize;
+                !done
             });
             resumed = before - frames.len();
+            if made_otherwise > 0 {
+                warn(format!(
+                    "--resume found {made_otherwise} complete frame(s) made with another config (frames digest other than this config's {digest:016x}); rendering them again"
+                ));
+            }
             let partial_video = out.video.as_ref().map(|v| {
                 crate::output::video::partial_name(&names.file(v))
                     .file_name()
@@ -661,10 +683,16 @@ pub fn run(
                                         pose: f.job.pose,
                                         render_ms: f.render_ms,
                                         compression: config.output.exr_compression,
+                                        digest,
                                     };
                                     write_exr(&names.frame_path(f.job.frame, "exr"), &f.fb, &meta)
                                 } else {
-                                    write_png(&names.frame_path(f.job.frame, "png"), &f.fb, sky)
+                                    write_png(
+                                        &names.frame_path(f.job.frame, "png"),
+                                        &f.fb,
+                                        sky,
+                                        digest,
+                                    )
                                 };
                                 let at = Instant::now();
                                 match r {

@@ -38,6 +38,7 @@ fn meta() -> FrameMeta {
         pose: CameraPose::from_attitude(DVec3::new(10.0, 200.0, -300.0), 30.0, 5.0, 2.0),
         render_ms: 12.25,
         compression: Default::default(),
+        digest: 0x00c0_ffee_0000_beef,
     }
 }
 
@@ -60,6 +61,7 @@ fn every_compression_round_trips() {
             &fb,
             &FrameMeta {
                 compression,
+                digest: 0,
                 ..meta()
             },
         )
@@ -145,6 +147,14 @@ fn round_trip_channels_values_and_attributes() {
     assert_eq!(cloudslice::output::exr::frame_from_time_code(&tc), 42);
     let comments = attrs.comments.as_ref().expect("comments").to_string();
     assert!(comments.contains("frame 42"), "{comments}");
+    assert!(
+        comments.contains("frames digest 00c0ffee0000beef"),
+        "{comments}"
+    );
+    assert_eq!(
+        cloudslice::output::check_exr(&path),
+        cloudslice::output::FrameFile::Complete(Some(0x00c0_ffee_0000_beef))
+    );
     // Exactly one custom attribute: the exr crate writes them in HashMap
     // order, so more than one would make the bytes nondeterministic.
     assert_eq!(attrs.other.len(), 1, "{:?}", attrs.other.keys());

@@ -65,6 +65,7 @@ fn pipeline_frames_are_bit_identical_to_single_renders() {
                 pose,
                 render_ms: 0.0,
                 compression: Default::default(),
+                digest: cfg.frames_digest(),
             };
             write_exr(&single, &fb, &meta).unwrap();
             let piped = d.path().join(format!("out/small.{:04}.exr", i + 1));

@@ -999,3 +999,51 @@ fn a_chatty_ffmpeg_does_not_hang_the_pipeline() {
         .len();
     assert_eq!(len, 10 * 64 * 48 * 3);
 }
+
+/// `--resume` skips only frames this config made: after an edit that
+/// changes the pixels, every frame of the old config is made again (a
+/// warning says how many), so that the sequence is an uninterrupted run of
+/// the new config; an edit that changes no pixel (the thread count) keeps
+/// them.
+#[test]
+fn resume_after_an_edit_remakes_the_frames_of_the_old_config() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = small_config(d.path(), "  png: true");
+    let out = d.path().join("out");
+    ok(&render(&cfg, &["--quiet", "--frames", "1-6"]));
+    let (stdout, stderr) = ok(&render(&cfg, &["--resume", "--frames", "1-8"]));
+    assert!(stdout.contains("resumed: 6 frames"), "{stdout}");
+    assert!(!stderr.contains("another config"), "{stderr}");
+    let threads = ["--resume", "--set", "render.threads=1"];
+    let (stdout, _) = ok(&render(&cfg, &threads));
+    assert!(stdout.contains("resumed: 8 frames"), "{stdout}");
+
+    let edited = ["--resume", "--set", "cloud.seed=7"];
+    let (stdout, stderr) = ok(&render(&cfg, &edited));
+    assert!(
+        stderr.contains("found 10 complete frame(s) made with another config"),
+        "{stderr}"
+    );
+    assert!(!stdout.contains("resumed:"), "{stdout}");
+    let (stdout, stderr) = ok(&render(&cfg, &edited));
+    assert!(stdout.contains("resumed: 10 frames"), "{stdout}");
+    assert!(!stderr.contains("another config"), "{stderr}");
+
+    // The same bytes as a run of the edited config alone (but the render
+    // time), EXR and PNG.
+    let d2 = tempfile::tempdir().unwrap();
+    let cfg2 = small_config(d2.path(), "  png: true");
+    ok(&render(&cfg2, &["--quiet", "--set", "cloud.seed=7"]));
+    let out2 = d2.path().join("out");
+    for n in 1..=10 {
+        let exr = format!("small.{n:04}.exr");
+        assert_eq!(
+            without_render_time(&out.join(&exr)),
+            without_render_time(&out2.join(&exr)),
+            "{exr}"
+        );
+        let png = format!("small.{n:04}.png");
+        let read = |p: PathBuf| std::fs::read(p).unwrap();
+        assert_eq!(read(out.join(&png)), read(out2.join(&png)), "{png}");
+    }
+}

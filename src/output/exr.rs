@@ -38,6 +38,31 @@ pub struct FrameMeta {
     pub render_ms: f64,
     /// How the pixels are compressed (`output.exr_compression`).
     pub compression: ExrCompression,
+    /// The config's [`crate::config::Config::frames_digest`], in the
+    /// `comments` text (see [`frames_digest_of_comments`]).
+    pub digest: u64,
+}
+
+/// What a frame file on disk is, for `--resume`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameFile {
+    /// Missing, empty, truncated or otherwise unreadable.
+    Incomplete,
+    /// Complete, with the frames digest it carries (`None`: none, a file
+    /// not written by this version of cloudslice).
+    Complete(Option<u64>),
+}
+
+/// The words before the frames digest in an EXR's `comments` and a PNG's
+/// `tEXt` chunk.
+pub const DIGEST_LABEL: &str = "frames digest ";
+
+/// The frames digest written in `text` (after [`DIGEST_LABEL`], 16 hex
+/// digits), if any.
+pub fn frames_digest_of_comments(text: &str) -> Option<u64> {
+    let at = text.find(DIGEST_LABEL)? + DIGEST_LABEL.len();
+    let hex = text.get(at..at + 16)?;
+    u64::from_str_radix(hex, 16).ok()
 }
 
 /// The exr crate's encoding for a compression choice.
@@ -141,7 +166,11 @@ pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), 
         frames_per_second: Some(fps_rational(meta.fps)),
         software_name: Some(Text::from("cloudslice")),
         comments: Some(Text::from(
-            format!("cloudslice frame {} at t = {} s", meta.frame, meta.time).as_str(),
+            format!(
+                "cloudslice frame {} at t = {} s, {DIGEST_LABEL}{:016x}",
+                meta.frame, meta.time, meta.digest
+            )
+            .as_str(),
         )),
         ..LayerAttributes::default()
     };
@@ -172,18 +201,33 @@ pub fn write_exr(path: &Path, fb: &FrameBuffer, meta: &FrameMeta) -> Result<(), 
 /// empty, truncated or crashed (zeroed offset table) file is incomplete.
 /// Used by `--resume` to skip frames already done.
 pub fn is_complete_exr(path: &Path) -> bool {
+    matches!(check_exr(path), FrameFile::Complete(_))
+}
+
+/// Whether `path` is a complete EXR ([`is_complete_exr`]), and if so the
+/// frames digest its `comments` carry.
+pub fn check_exr(path: &Path) -> FrameFile {
     let Ok(file) = std::fs::File::open(path) else {
-        return false;
+        return FrameFile::Incomplete;
     };
     match file.metadata() {
         Ok(m) if m.is_file() && m.len() > 0 => {}
-        _ => return false,
+        _ => return FrameFile::Incomplete,
     }
-    let check = || -> exr::error::Result<()> {
+    let check = || -> exr::error::Result<Option<u64>> {
         let reader = exr::block::read(std::io::BufReader::new(file), true)?;
+        let digest = reader
+            .meta_data()
+            .headers
+            .first()
+            .and_then(|h| h.own_attributes.comments.as_ref())
+            .and_then(|c| frames_digest_of_comments(&c.to_string()));
         let chunks = reader.all_chunks(true)?;
         let _all: Vec<_> = chunks.collect::<exr::error::Result<Vec<_>>>()?;
-        Ok(())
+        Ok(digest)
     };
-    check().is_ok()
+    match check() {
+        Ok(digest) => FrameFile::Complete(digest),
+        Err(_) => FrameFile::Incomplete,
+    }
 }

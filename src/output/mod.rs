@@ -9,8 +9,8 @@ pub mod png;
 pub mod sequence;
 pub mod video;
 
-pub use self::exr::{is_complete_exr, write_exr, FrameMeta};
-pub use self::png::{srgb_encode, write_png};
+pub use self::exr::{check_exr, is_complete_exr, write_exr, FrameFile, FrameMeta};
+pub use self::png::{check_png, srgb_encode, write_png};
 
 use std::path::{Path, PathBuf};
 
