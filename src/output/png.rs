@@ -74,19 +74,18 @@ pub fn write_png(
 
 use image::ImageEncoder as _;
 
-/// One PNG chunk: length, type, data, and the CRC-32 of type and data.
-fn png_chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
-    let len = u32::try_from(data.len()).expect("a short chunk");
+/// The CRC-32 a PNG chunk ends with: over its type and data.
+fn chunk_crc(kind: &[u8], data: &[u8]) -> [u8; 4] {
     let mut crc = crc32fast::Hasher::new();
     crc.update(kind);
     crc.update(data);
-    [
-        &len.to_be_bytes()[..],
-        kind,
-        data,
-        &crc.finalize().to_be_bytes(),
-    ]
-    .concat()
+    crc.finalize().to_be_bytes()
+}
+
+/// One PNG chunk: length, type, data and [`chunk_crc`].
+fn png_chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
+    let len = u32::try_from(data.len()).expect("a short chunk");
+    [&len.to_be_bytes()[..], kind, data, &chunk_crc(kind, data)].concat()
 }
 
 /// Whether `path` is a complete PNG, and if so the frames digest of its
@@ -111,10 +110,7 @@ pub fn check_png(path: &Path) -> FrameFile {
         let Some(crc) = bytes.get(at + 8 + len..at + 12 + len) else {
             return FrameFile::Incomplete;
         };
-        let mut want = crc32fast::Hasher::new();
-        want.update(kind);
-        want.update(data);
-        if want.finalize().to_be_bytes() != crc {
+        if chunk_crc(kind, data) != crc {
             return FrameFile::Incomplete;
         }
         at += 12 + len;
