@@ -435,6 +435,7 @@ pub fn scene_json(loaded: &LoadedConfig, time: f64) -> serde_json::Value {
         "sigma_per_m": specs[0].sigma(),
         "min_transmittance": cfg.render.min_transmittance,
         "algorithm": cfg.render.algorithm.name(),
+        "frames_digest": format!("{:016x}", cfg.frames_digest()),
         "level": cfg.cloud.levels,
         "sphere_count": specs.iter().map(|s| s.sphere_count()).sum::<u64>(),
         "clouds": clouds,

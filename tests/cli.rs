@@ -255,6 +255,15 @@ fn scene_prints_json() {
     assert_eq!(v["min_transmittance"], 0.2);
     let sigma = v["sigma_per_m"].as_f64().unwrap();
     assert!((sigma - (-(0.02f64.ln()) / 100.0)).abs() < 1e-12);
+    // The frames digest the frames of this config carry.
+    let digest = u64::from_str_radix(v["frames_digest"].as_str().unwrap(), 16).unwrap();
+    args[0] = "frame";
+    args.extend(["-o", "f.exr"]);
+    ok(dir.path(), &args);
+    assert_eq!(
+        cloudslice::output::check_exr(&dir.path().join("f.exr")),
+        cloudslice::output::FrameFile::Complete(Some(digest))
+    );
 }
 
 #[test]
