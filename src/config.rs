@@ -1410,7 +1410,8 @@ impl Config {
     }
 
     /// A digest of everything that decides a rendered frame's pixels and
-    /// which frame a file number is: the image, camera, clouds, shading,
+    /// which frame a file number is: the image, camera (its pose only
+    /// without keyframes), clouds, shading,
     /// the algorithm, the early exit, level of detail, the flight path,
     /// `output.start_number` and the crate version (FNV-1a over their
     /// JSON, 64 bits). Not in it, because no pixel depends on them: the
@@ -1421,10 +1422,17 @@ impl Config {
     /// chunk), so that `--resume` skips only frames this config made.
     pub fn frames_digest(&self) -> u64 {
         let r = &self.render;
+        let mut camera = serde_json::json!(self.camera);
+        if !self.path.keyframes.is_empty() {
+            // The flight path places the camera; its static pose is unused.
+            for unused in ["position", "heading_deg", "pitch_deg", "roll_deg"] {
+                camera.as_object_mut().map(|c| c.remove(unused));
+            }
+        }
         let recipe = serde_json::json!({
             "version": env!("CARGO_PKG_VERSION"),
             "image": self.image,
-            "camera": self.camera,
+            "camera": camera,
             "cloud": self.cloud,
             "extra_clouds": self.extra_clouds,
             "shading": self.shading,
@@ -1754,9 +1762,19 @@ mod tests {
             "output.dir=/elsewhere",
             "timing.budget_ms=40",
             "pipeline.channel_capacity=2",
+            // The default config flies a path: the static pose is unused.
+            "camera.position=[0, 0, -100]",
+            "camera.heading_deg=10",
         ] {
             assert_eq!(digest(&[same]), base, "{same}");
         }
+        let fixed = digest(&["path.keyframes=[]"]);
+        assert_ne!(fixed, base);
+        assert_ne!(
+            digest(&["path.keyframes=[]", "camera.position=[0, 0, -100]"]),
+            fixed
+        );
+        assert_ne!(digest(&["path.keyframes=[]", "camera.roll_deg=3"]), fixed);
         for other in [
             "image.width=801",
             "camera.fov_x_deg=61",
