@@ -582,8 +582,8 @@ pub fn parse(text: &str, file_label: &str, sets: &[String]) -> Result<Config, Co
     Ok(config)
 }
 
-/// Deepest nesting of flow collections (`[` and `{`) a config may have
-/// ([`check_flow_depth`]); a config needs 3 (`keyframes: [{position: [..]}]`).
+/// Deepest nesting of flow collections (`[` and `{`) a config or a
+/// `--set` value may have; a config needs 3 (`keyframes: [{position: [..]}]`).
 pub const MAX_FLOW_DEPTH: usize = 64;
 
 /// Rejects text whose flow collections nest deeper than
@@ -1068,11 +1068,13 @@ pub fn check_time(what: &str, t: f64) -> Result<(), ConfigError> {
     c.0.map_or(Ok(()), Err)
 }
 
-/// What [`Check::coords`] allows, as its messages say it.
+/// What a position's or the wind's components may be ([`MAX_LENGTH`]),
+/// as the messages say it.
 pub const ALLOWED_COORD: &str = "allowed [-1e12, 1e12] (metres)";
-/// What [`Check::length`] allows, as its messages say it.
+/// What a radius or a visibility may be ([`MIN_LENGTH`], [`MAX_LENGTH`]),
+/// as the messages say it.
 pub const ALLOWED_LENGTH: &str = "allowed [1e-6, 1e12] (metres)";
-/// What [`Check::time`] allows, as its messages say it.
+/// What a scene time may be ([`MAX_TIME`]), as the messages say it.
 pub const ALLOWED_TIME: &str = "allowed [-1e9, 1e9] (seconds)";
 
 /// Collects the first rule violation while walking the config.
@@ -1706,6 +1708,19 @@ mod tests {
     fn syntax_error_has_line_and_column() {
         let e = err("cloud:\n  radius: [1, 2\nimage: {\n", &[]);
         has(&e, &["YAML syntax error in test.yaml at line", "column"]);
+    }
+
+    /// The messages state the limits the checks apply.
+    #[test]
+    fn allowed_ranges_name_the_limits() {
+        let (lo, hi, t) = (
+            format!("{MIN_LENGTH:e}"),
+            format!("{MAX_LENGTH:e}"),
+            format!("{MAX_TIME:e}"),
+        );
+        assert_eq!(ALLOWED_COORD, format!("allowed [-{hi}, {hi}] (metres)"));
+        assert_eq!(ALLOWED_LENGTH, format!("allowed [{lo}, {hi}] (metres)"));
+        assert_eq!(ALLOWED_TIME, format!("allowed [-{t}, {t}] (seconds)"));
     }
 
     /// Deep flow nesting is refused before the parser's quadratic scan,
