@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs every check of cloudslice: installs what the tests need when it is
 # missing (ffmpeg/ffprobe for the video tests, openexr's exrheader for the
-# EXR reader check), then rustfmt, clippy and the whole test suite in release
+# EXR reader check), then rustfmt, clippy, rustdoc and the whole test suite in release
 # mode (the renderer tests are heavy in debug builds).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,6 +23,8 @@ rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
 cargo fmt --check
 cargo clippy --release --all-targets -- -D warnings
+# Every public item documented, every doc link resolving.
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --quiet
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 set +e
