@@ -114,8 +114,8 @@ struct Difference {
     max: f32,
     /// Mean |ΔA| over the image.
     mean_alpha: f64,
-    /// Largest relative |ΔZ| where both are finite, and the pixels where
-    /// only one of them is.
+    /// Largest relative |ΔZ| where both are finite, and the visible
+    /// pixels where only one of them is.
     depth: f32,
     depth_coverage: usize,
 }
@@ -144,7 +144,9 @@ fn difference(
         let (zg, zw) = (fb.depth()[i], depth[i]);
         if zg.is_finite() && zw.is_finite() {
             d.depth = d.depth.max((zg - zw).abs() / zw.max(1e-3));
-        } else if zg.is_finite() != zw.is_finite() {
+        } else if zg.is_finite() != zw.is_finite() && got[3].max(want[3]) > 1e-3 {
+            // A ray grazing a sphere (alpha near 0) may miss it by an ulp
+            // of another libm's camera; a visible pixel may not.
             d.depth_coverage += 1;
         }
     }
