@@ -620,7 +620,11 @@ fn check_flow_depth(text: &str, file: &str) -> Result<(), ConfigError> {
             }
             (Some(q), c) if c == q => quote = None,
             (Some(_), _) => {}
-            (None, '"' | '\'') => quote = Some(ch),
+            // A quote opens a scalar only where a token starts (`it's`
+            // is a plain scalar).
+            (None, '"' | '\'') if previous.is_whitespace() || "[{,:-?".contains(previous) => {
+                quote = Some(ch)
+            }
             (None, '#') if previous.is_whitespace() => comment = true,
             (None, '[' | '{') => {
                 depth += 1;
@@ -1755,6 +1759,9 @@ mod tests {
         );
         let cfg = parse(&text, "test.yaml", &[]).unwrap();
         assert_eq!(cfg.output.name.unwrap(), format!("{brackets}\"{brackets}"));
+        // An apostrophe inside a plain scalar opens no quote.
+        let text = format!("output:\n  codec: it's\n  dir: '{brackets}'\n");
+        assert!(parse(&text, "test.yaml", &[]).is_ok());
         assert_eq!(cfg.output.dir.unwrap(), format!("{brackets}'{brackets}"));
     }
 
