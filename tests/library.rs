@@ -11,10 +11,7 @@ use cloudslice::render::Renderer;
 fn the_readme_example_renders_a_flight() -> Result<(), Box<dyn std::error::Error>> {
     let mut seen = 0;
     // README "Using the library" begins.
-    let sets = [
-        "image.width=160".to_string(),
-        "image.height=120".to_string(),
-    ];
+    let sets = ["image.width=160", "image.height=120"].map(String::from);
     let cfg = config::load(None, &sets)?.config; // the built-in default, validated
     let scene = cfg.scene(); // the clouds, light and projection
     let renderer = Renderer::new(cfg.render.algorithm, 0)?; // 0: a thread per core
