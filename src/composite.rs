@@ -452,6 +452,23 @@ pub fn sort_hits(list: &mut [Hit]) {
     }
 }
 
+/// [`sort_hits`] for a list whose first two hits share their entry (the
+/// eye inside spheres): the rank sort would fail on that tie after its
+/// whole square, so the insertion sort (the library sort past 32 hits)
+/// sorts it at once; any other list as [`sort_hits`] does. The same order.
+#[inline(always)]
+pub fn sort_hits_ties_first(list: &mut [Hit]) {
+    if list.len() >= 2 && list[0].entry == list[1].entry {
+        if list.len() <= 32 {
+            insertion_sort(list);
+        } else {
+            list.sort_unstable_by(Hit::cmp_order);
+        }
+    } else {
+        sort_hits(list);
+    }
+}
+
 /// The longest list [`sort_by_rank`] sorts: 32, level 10's saturated
 /// lists (20 hits on average) included. Up to 16 until session 11, where
 /// the insertion sort was thought better for the longer lists; measured
@@ -743,7 +760,8 @@ mod tests {
     /// lists of every length up to 40 with distinct entries, with ties
     /// (several at 0, the eye inside; equal sun cosines among them, so
     /// that the transmittance decides), sorted, reversed and shuffled;
-    /// and the rank sort declines exactly the lists with a tie.
+    /// and the rank sort declines exactly the lists with a tie. The
+    /// eye build's sort ([`sort_hits_ties_first`]) gives the same order.
     #[test]
     fn sort_hits_orders_by_entry_then_values() {
         let mut next = crate::xorshift(0x9e37_79b9_7f4a_7c15);
@@ -770,6 +788,9 @@ mod tests {
                 let mut got = list.clone();
                 sort_hits(&mut got);
                 assert_eq!(got, want, "length {len}, case {case}");
+                let mut got = list.clone();
+                sort_hits_ties_first(&mut got);
+                assert_eq!(got, want, "ties first: length {len}, case {case}");
                 let mut ranked = list.clone();
                 let tie = (1..len).any(|i| want[i].entry == want[i - 1].entry);
                 let ranks = len <= RANK_SORT_MAX && !tie;

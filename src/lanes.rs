@@ -95,6 +95,11 @@ pub trait RunTests: Copy {
     /// target other than x86-64), rather than as a libm call
     /// ([`crate::camera::Projection::screen_rect`]).
     const ROUND_INSTRUCTIONS: bool;
+    /// Whether the frame's saturating lists are likely to start with hits
+    /// of equal entry (the eye inside leaves: their hits at entry 0 are
+    /// queued first), so that a list's sort at saturation skips the rank
+    /// sort, which finds a tie only after its whole square ([`TiesFirst`]).
+    const TIES_FIRST: bool = false;
     /// [`open_rows`].
     fn open_rows(self, key: f64, saturation: &Run) -> u32;
     /// [`run_max`].
@@ -112,6 +117,47 @@ pub trait RunTests: Copy {
     /// [`hit_row`] for four rows at once: lane k is the hit of the ray
     /// `(cos_g[k], sin_g[k])`, bit for bit.
     fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad;
+}
+
+/// The run tests `L` of a frame with the eye inside leaves
+/// ([`RunTests::TIES_FIRST`]): the same tests, so the same image; only the
+/// sort at saturation differs. Its own type, so that the build of every
+/// other frame has no trace of it (table1 has no ties; the default
+/// flight's frame inside the cloud, 7 M hits, spent 17.5% of its time in
+/// the sort at saturation, half of it in rank sorts that failed on the
+/// tie: BENCHMARKS.md "Session 28").
+#[derive(Clone, Copy, Debug)]
+pub struct TiesFirst<L>(pub L);
+
+impl<L: RunTests> RunTests for TiesFirst<L> {
+    const ROUND_INSTRUCTIONS: bool = L::ROUND_INSTRUCTIONS;
+    const TIES_FIRST: bool = true;
+    #[inline(always)]
+    fn open_rows(self, key: f64, saturation: &Run) -> u32 {
+        self.0.open_rows(key, saturation)
+    }
+    #[inline(always)]
+    fn run_max(self, saturation: &Run) -> f64 {
+        self.0.run_max(saturation)
+    }
+    #[inline(always)]
+    fn near_rows(self, a: f64, b: f64, d2: f64, r2: f64, cos_g: &Run, sin_g: &Run) -> u32 {
+        self.0.near_rows(a, b, d2, r2, cos_g, sin_g)
+    }
+    #[inline(always)]
+    fn entry_open_rows(
+        self,
+        ball: (f64, f64, f64, f64),
+        saturation: &Run,
+        cos_g: &Run,
+        sin_g: &Run,
+    ) -> u32 {
+        self.0.entry_open_rows(ball, saturation, cos_g, sin_g)
+    }
+    #[inline(always)]
+    fn hit_quad(self, s: &SliceSphere, cos_g: &Quad, sin_g: &Quad) -> HitQuad {
+        self.0.hit_quad(s, cos_g, sin_g)
+    }
 }
 
 /// Four consecutive rows of a run: one value per row.

@@ -63,9 +63,9 @@
 //! - `target`: the band's pixels of the frame buffer.
 
 use crate::camera::{lane_run, ColumnSlice, Projection, ROW_LANES};
-use crate::composite::{sort_hits, FrameBuffer, Hit, PixelAccumulator};
+use crate::composite::{sort_hits, sort_hits_ties_first, FrameBuffer, Hit, PixelAccumulator};
 use crate::cpu::Isa;
-use crate::lanes::{self, BaselineTests, RunTests, SliceSphere};
+use crate::lanes::{self, BaselineTests, RunTests, SliceSphere, TiesFirst};
 use crate::model::Sphere;
 use crate::render::Workers;
 use crate::scene::{FrameSetup, RenderStats};
@@ -317,7 +317,8 @@ fn render_band(
     if eye.is_empty() {
         render_band_body::<_, false>(frame, opts, band, target, scratch, BaselineTests, eye)
     } else {
-        render_band_body::<_, true>(frame, opts, band, target, scratch, BaselineTests, eye)
+        let tests = TiesFirst(BaselineTests);
+        render_band_body::<_, true>(frame, opts, band, target, scratch, tests, eye)
     }
 }
 
@@ -357,7 +358,7 @@ fn render_band_v3_eye(
     tests: lanes::AvxTests,
     eye: &EyeLeaves,
 ) -> RenderStats {
-    render_band_body::<_, true>(frame, opts, band, target, scratch, tests, eye)
+    render_band_body::<_, true>(frame, opts, band, target, scratch, TiesFirst(tests), eye)
 }
 
 /// Renders columns `first .. first + columns` (`band`) with the run

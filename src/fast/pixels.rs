@@ -301,7 +301,11 @@ impl<L: RunTests> BandPixels<'_, L> {
         }
         // Saturated now: sort, then cut after the hit at which the sorted
         // prefix products (non-increasing) first reach min_t.
-        sort_hits(list);
+        if L::TIES_FIRST {
+            sort_hits_ties_first(list);
+        } else {
+            sort_hits(list);
+        }
         let mut t = 1.0;
         let mut above = 0;
         for h in list.iter() {
