@@ -22,6 +22,10 @@
 //! saturated a pixel at depth 0 ([`EyeLeaves::key_of`]): frame 112
 //! computes 7.03 M hits, all composited, where it computed 10.08 M. The
 //! order and the cull change which hits are computed, never the image.
+//! These frames' build runs on [`crate::lanes::TiesFirst`]: a list whose
+//! first two hits tie (these leaves' hits at entry 0) is sorted at
+//! saturation without the rank sort, which would fail on the tie after
+//! its whole square (17–20% of such a frame, BENCHMARKS.md "Session 28").
 //!
 //! A frame with no leaf holding the eye (every table1 frame) runs the
 //! descent built without any of this (`fast::render_band`). Session 24
