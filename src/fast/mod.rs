@@ -99,7 +99,8 @@ pub static TRIAL: AtomicBool = AtomicBool::new(false);
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FastOptions {
     /// Columns per band (the parallel unit and the unit of tree descent);
-    /// `None`: [`band_width_for`] the image's height.
+    /// `None`: [`band_width_for`] the image's height, half that (8 at the
+    /// least) in a frame with the eye inside leaves.
     pub band_width: Option<u32>,
     /// Skip hits and subtrees that the early exit would throw away.
     pub occlusion: bool,
@@ -187,11 +188,24 @@ pub fn render_into(
     let proj = &frame.scene.projection;
     let (w, h) = (proj.width, proj.height);
     fb.reshape(w, h);
-    // Never wider than the slice test of a band allows (an angular image
-    // of a half turn or more; `Projection::max_band_columns`).
+    // The leaves holding the eye, once a frame (none for the eye outside
+    // the clouds' leaves).
+    let (eye_leaves, eye_tested) = EyeLeaves::find(frame, queued_leaf_angle(proj));
+    // With the eye inside leaves every pixel's list holds about fifteen
+    // hits, twice what `band_width_for` budgets: half as many columns
+    // keep a band's lists nearer the L2 cache (the table1 eye at the
+    // cloud's centre, 16 columns against 32, 40 interleaved rounds:
+    // fastest frame 0.947 on two threads, 0.966 on one; BENCHMARKS.md
+    // "Session 28"). Never wider than the slice test of a band allows
+    // (an angular image of a half turn or more;
+    // `Projection::max_band_columns`).
+    let default_width = || match eye_leaves.is_empty() {
+        true => band_width_for(h),
+        false => (band_width_for(h) / 2).max(8),
+    };
     let bw = opts
         .band_width
-        .unwrap_or_else(|| band_width_for(h))
+        .unwrap_or_else(default_width)
         .clamp(1, w)
         .min(proj.max_band_columns());
     let bands = w.div_ceil(bw) as usize;
@@ -215,9 +229,6 @@ pub fn render_into(
             .map(|&b| (b, targets[b].take().expect("each band once")))
             .collect()
     };
-    // The leaves holding the eye, once a frame (none for the eye outside
-    // the clouds' leaves).
-    let (eye_leaves, eye_tested) = EyeLeaves::find(frame, queued_leaf_angle(proj));
     let costs: Vec<AtomicU64> = (0..bands).map(|_| AtomicU64::new(0)).collect();
     let mut stats = crate::render::pull_each(
         items,
