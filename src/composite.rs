@@ -444,28 +444,31 @@ impl PixelAccumulator {
 pub fn sort_hits(list: &mut [Hit]) {
     let n = list.len();
     if n <= 2 || n > RANK_SORT_MAX || !sort_by_rank(list) {
-        if n <= 32 {
-            insertion_sort(list);
-        } else {
-            list.sort_unstable_by(Hit::cmp_order);
-        }
+        sort_without_rank(list);
     }
 }
 
 /// [`sort_hits`] for a list whose first two hits share their entry (the
 /// eye inside spheres): the rank sort would fail on that tie after its
-/// whole square, so the insertion sort (the library sort past 32 hits)
-/// sorts it at once; any other list as [`sort_hits`] does. The same order.
+/// whole square, so [`sort_without_rank`] sorts it at once; any other
+/// list as [`sort_hits`] does. The same order.
 #[inline(always)]
 pub fn sort_hits_ties_first(list: &mut [Hit]) {
     if list.len() >= 2 && list[0].entry == list[1].entry {
-        if list.len() <= 32 {
-            insertion_sort(list);
-        } else {
-            list.sort_unstable_by(Hit::cmp_order);
-        }
+        sort_without_rank(list);
     } else {
         sort_hits(list);
+    }
+}
+
+/// [`sort_hits`]'s sort for the lists the rank sort does not take: up to
+/// 32 hits by insertion, else the library sort.
+#[inline(always)]
+fn sort_without_rank(list: &mut [Hit]) {
+    if list.len() <= 32 {
+        insertion_sort(list);
+    } else {
+        list.sort_unstable_by(Hit::cmp_order);
     }
 }
 
