@@ -16,10 +16,11 @@
 //! `CLOUDSLICE_BLESS=1 cargo test --release --test golden`, and say why
 //! in the commit.
 
+mod common;
+
 use cloudslice::composite::FrameBuffer;
 use cloudslice::config;
 use cloudslice::output::{write_exr, FrameMeta};
-use cloudslice::render::Renderer;
 use cloudslice::scene::Algorithm;
 use exr::prelude::f16;
 use std::path::{Path, PathBuf};
@@ -81,13 +82,8 @@ fn golden_path(name: &str) -> PathBuf {
 fn render(g: &Golden, alg: Algorithm) -> FrameBuffer {
     let text = std::fs::read_to_string(format!("configs/{}.yaml", g.config)).unwrap();
     let sets: Vec<String> = g.sets.iter().map(|s| s.to_string()).collect();
-    let cfg = config::parse(&text, g.config, &sets).unwrap();
-    cfg.validate().unwrap();
-    let scene = cfg.scene();
-    Renderer::new(alg, 2)
-        .unwrap()
-        .render(&scene.frame(cfg.camera_pose(), g.t))
-        .0
+    let cfg = config::parse(&text, g.config, &sets).unwrap(); // validated
+    common::render_config(&cfg, alg, g.t)
 }
 
 /// The stored image: width, height, RGBA (as stored, half floats read

@@ -10,10 +10,11 @@
 //! plane), or arithmetic that overflows at the edge of the lengths
 //! `Config::validate` allows; this test runs both renderers at both edges.
 
-use cloudslice::composite::FrameBuffer;
+mod common;
+
 use cloudslice::config::{self, Config, MAX_LENGTH, MIN_LENGTH};
-use cloudslice::render::Renderer;
 use cloudslice::scene::Algorithm;
+use common::render_config;
 
 /// `configs/NAME.yaml` at `w` × `h`, `levels`, with every length times
 /// `scale`.
@@ -51,18 +52,8 @@ fn scaled(name: &str, (w, h): (u32, u32), levels: u32, scale: f64) -> Config {
         format!("camera.pitch_deg={}", angles[1]),
         format!("camera.roll_deg={}", angles[2]),
     ];
-    let cfg = config::parse(&text, name, &sets).unwrap();
-    cfg.validate()
-        .unwrap_or_else(|e| panic!("{name} at scale {scale}: {e}"));
-    cfg
-}
-
-fn render(cfg: &Config, alg: Algorithm, t: f64) -> FrameBuffer {
-    let scene = cfg.scene();
-    Renderer::new(alg, 2)
-        .unwrap()
-        .render(&scene.frame(cfg.camera_pose(), t))
-        .0
+    // Parsing validates: a scale past the allowed lengths fails here.
+    config::parse(&text, name, &sets).unwrap_or_else(|e| panic!("{name} at scale {scale}: {e}"))
 }
 
 /// Asserts that `cfg` at `2^k` renders `base` bit for bit, depths × `2^k`.
@@ -73,7 +64,7 @@ fn assert_scaled_alike(name: &str, size: (u32, u32), levels: u32, t: f64, k: i32
         scaled(name, size, levels, s),
     );
     for alg in [Algorithm::Fast, Algorithm::Classic] {
-        let (a, b) = (render(&base, alg, t), render(&big, alg, t));
+        let (a, b) = (render_config(&base, alg, t), render_config(&big, alg, t));
         let covered = a.rgba().iter().filter(|p| p[3] > 0.0).count();
         assert!(
             covered > a.rgba().len() / 20,

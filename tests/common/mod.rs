@@ -5,6 +5,20 @@ use std::path::{Path, PathBuf};
 
 pub mod random;
 
+/// The frame of `cfg`'s static camera (`camera.*`) at scene time `t`,
+/// rendered by `alg` on two threads.
+pub fn render_config(
+    cfg: &cloudslice::config::Config,
+    alg: cloudslice::scene::Algorithm,
+    t: f64,
+) -> cloudslice::composite::FrameBuffer {
+    let scene = cfg.scene();
+    cloudslice::render::Renderer::new(alg, 2)
+        .unwrap()
+        .render(&scene.frame(cfg.camera_pose(), t))
+        .0
+}
+
 /// The EXR file's bytes with its `renderTimeMs` value (the only field that
 /// varies between runs of the same config) zeroed.
 pub fn without_render_time(path: &Path) -> Vec<u8> {
