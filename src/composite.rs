@@ -450,8 +450,8 @@ pub fn sort_hits(list: &mut [Hit]) {
 
 /// [`sort_hits`] for a list whose first two hits share their entry (the
 /// eye inside spheres): the rank sort would fail on that tie after its
-/// whole square, so [`sort_without_rank`] sorts it at once; any other
-/// list as [`sort_hits`] does. The same order.
+/// whole square, so the insertion sort (the library sort past 32 hits)
+/// sorts it at once; any other list as [`sort_hits`] does. The same order.
 #[inline(always)]
 pub fn sort_hits_ties_first(list: &mut [Hit]) {
     if list.len() >= 2 && list[0].entry == list[1].entry {
