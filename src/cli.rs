@@ -10,6 +10,7 @@ use crate::config::{self, ConfigError, LoadedConfig};
 use crate::fast::FastOptions;
 use crate::model::CloudGenerator;
 use crate::output::{self, FrameMeta};
+use crate::pipeline::PipelineError;
 use crate::render::Renderer;
 use crate::scene::Algorithm;
 use crate::stdout::{ReportLines, StdoutError};
@@ -177,11 +178,18 @@ pub fn run(cli: Cli) -> Result<()> {
 }
 
 /// The process exit code for an error: 2 when a [`ConfigError`] is in its
-/// chain (a bad config or `--set`), 0 when the error is only that standard
+/// chain (a bad config or `--set`) or a [`PipelineError`] of bad input
+/// ([`PipelineError::is_bad_input`]: the flight path, or `--frames`
+/// against it), 0 when the error is only that standard
 /// output was closed by its reader (a [`StdoutError`] of a broken pipe:
 /// `cloudslice bench | head -1`; the command did its work), 1 otherwise.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
-    if err.chain().any(|e| e.is::<ConfigError>()) {
+    let bad_input = |e: &(dyn std::error::Error + 'static)| {
+        e.is::<ConfigError>()
+            || e.downcast_ref::<PipelineError>()
+                .is_some_and(PipelineError::is_bad_input)
+    };
+    if err.chain().any(bad_input) {
         2
     } else if stdout_closed(err) {
         0
@@ -475,5 +483,18 @@ mod tests {
         let full = anyhow::Error::new(StdoutError(Error::from(ErrorKind::StorageFull)));
         assert_eq!(exit_code(&full), 1);
         assert_eq!(exit_code(&anyhow::anyhow!("ffmpeg exited with 1")), 1);
+        let long = anyhow::Error::new(PipelineError::TooManyFrames {
+            frames: 20_000_000,
+            max: crate::frames::MAX_FRAMES,
+        });
+        assert_eq!(exit_code(&long), 2);
+        let early = anyhow::Error::new(PipelineError::FrameBeforeStart { frame: 0, start: 1 });
+        assert_eq!(exit_code(&early), 2);
+        let interrupted = anyhow::Error::new(PipelineError::Interrupted {
+            written: 1,
+            planned: 2,
+            dir: "out".into(),
+        });
+        assert_eq!(exit_code(&interrupted), 1);
     }
 }

@@ -59,7 +59,7 @@ use crate::frames::FrameRange;
 use crate::output::sequence::SequenceNames;
 use crate::output::video::{find_ffmpeg, VideoError, VideoOptions, VideoWriter};
 use crate::output::{
-    check_exr, check_png, is_complete_exr, write_exr, write_png, FrameFile, FrameMeta, OutputError,
+    check_exr, check_png, write_exr, write_png, FrameFile, FrameMeta, OutputError,
 };
 use crate::path::{FlightPath, PathError};
 use crate::render::{RenderError, Renderer};
@@ -191,6 +191,23 @@ pub enum PipelineError {
         /// The output folder.
         dir: PathBuf,
     },
+}
+
+impl PipelineError {
+    /// Whether the run was refused for its input (the config's flight
+    /// path, or `--frames` against it) before anything was rendered: the
+    /// CLI exits 2 for it, as for a [`crate::config::ConfigError`]. These
+    /// are checked when the path is built, not by `Config::validate`,
+    /// because they are rules across the config and the command line
+    /// (`--frames` may pick frames from a path too long to render whole).
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            PipelineError::Path(_)
+                | PipelineError::FrameBeforeStart { .. }
+                | PipelineError::TooManyFrames { .. }
+        )
+    }
 }
 
 /// What a finished run did.
@@ -417,18 +434,7 @@ pub fn run(
             // so that the sequence is never a mix of two configs.
             let mut made_otherwise = 0;
             frames.retain(|&n| {
-                let states = [
-                    out.exr.then(|| check_exr(&names.frame_path(n, "exr"))),
-                    out.png.then(|| check_png(&names.frame_path(n, "png"))),
-                ];
-                let done = states
-                    .iter()
-                    .flatten()
-                    .all(|s| *s == FrameFile::Complete(Some(digest)));
-                let other = states
-                    .iter()
-                    .flatten()
-                    .any(|s| matches!(s, FrameFile::Complete(d) if *d != Some(digest)));
+                let (done, other) = frame_on_disk(&names, config, n, digest);
                 made_otherwise += other as usize;
                 !done
             });
@@ -1139,12 +1145,37 @@ pub fn output_dir(config: &Config, stem: &str) -> PathBuf {
     SequenceNames::new(config, stem).dir
 }
 
-/// Whether every frame file of `frames` exists complete in `dir` (EXR).
-pub fn exr_sequence_complete(config: &Config, stem: &str, frames: &[u64]) -> bool {
-    let n = SequenceNames::new(config, stem);
+/// Whether frame `n`'s files are done, as `--resume` judges them: each
+/// file the config enables (EXR, PNG) complete and carrying `digest` (the
+/// config's [`Config::frames_digest`]); and whether any of them is
+/// complete but made with another config (another digest, or none).
+fn frame_on_disk(names: &SequenceNames, config: &Config, n: u64, digest: u64) -> (bool, bool) {
+    let out = &config.output;
+    let states = [
+        out.exr.then(|| check_exr(&names.frame_path(n, "exr"))),
+        out.png.then(|| check_png(&names.frame_path(n, "png"))),
+    ];
+    let done = states
+        .iter()
+        .flatten()
+        .all(|s| *s == FrameFile::Complete(Some(digest)));
+    let other = states
+        .iter()
+        .flatten()
+        .any(|s| matches!(s, FrameFile::Complete(d) if *d != Some(digest)));
+    (done, other)
+}
+
+/// Whether every frame of `frames` is on disk as `--resume` would skip
+/// it: each frame file the config enables complete and made with this
+/// config (its [`Config::frames_digest`]). With neither EXR nor PNG
+/// enabled there are no frame files, and this is true.
+pub fn sequence_complete(config: &Config, stem: &str, frames: &[u64]) -> bool {
+    let names = SequenceNames::new(config, stem);
+    let digest = config.frames_digest();
     frames
         .iter()
-        .all(|&f| is_complete_exr(&n.frame_path(f, "exr")))
+        .all(|&n| frame_on_disk(&names, config, n, digest).0)
 }
 
 /// Spawns a named thread in the scope.

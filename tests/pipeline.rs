@@ -8,7 +8,7 @@ use cloudslice::fast::FastOptions;
 use cloudslice::frames::FrameRange;
 use cloudslice::output::{write_exr, FrameMeta};
 use cloudslice::path::FlightPath;
-use cloudslice::pipeline::{run, PipelineError, Progress, RunOptions};
+use cloudslice::pipeline::{run, sequence_complete, PipelineError, Progress, RunOptions};
 use cloudslice::render::Renderer;
 use common::without_render_time;
 use std::path::Path;
@@ -100,6 +100,39 @@ fn any_subset_renders_the_same() {
             without_render_time(&d.path().join("part").join(&name)),
         );
     }
+}
+
+/// `sequence_complete` judges frames as `--resume` does: complete files
+/// made with this config (its frames digest), each output it enables.
+#[test]
+fn sequence_complete_wants_this_configs_frames() {
+    let d = tempfile::tempdir().unwrap();
+    let mut cfg = small(&d.path().join("out"));
+    cfg.output.png = true;
+    let all: Vec<u64> = (1..=9).collect();
+    assert!(
+        !sequence_complete(&cfg, "small", &all),
+        "nothing rendered yet"
+    );
+    run(&cfg, "small", &quiet(), &AtomicBool::new(false)).unwrap();
+    assert!(sequence_complete(&cfg, "small", &all));
+    let mut threads = cfg.clone();
+    threads.render.threads = 1;
+    assert!(
+        sequence_complete(&threads, "small", &all),
+        "the thread count does not change the frames"
+    );
+    let mut edited = cfg.clone();
+    edited.cloud.seed += 1;
+    assert!(
+        !sequence_complete(&edited, "small", &all),
+        "frames of another cloud"
+    );
+    std::fs::remove_file(d.path().join("out/small.0005.png")).unwrap();
+    assert!(!sequence_complete(&cfg, "small", &all), "a PNG is missing");
+    assert!(sequence_complete(&cfg, "small", &[1, 2, 3, 4, 6]));
+    cfg.output.png = false;
+    assert!(sequence_complete(&cfg, "small", &all), "EXRs only");
 }
 
 #[test]

@@ -294,9 +294,24 @@ fn frame_ranges_select_frames_and_bad_ones_fail() {
             "{err}"
         );
     }
-    // Frame 0 is before output.start_number (1).
-    let (_, err) = text(&render(&cfg, &["--frames", "0-3"]));
+    // Frame 0 is before output.start_number (1): bad input, status 2.
+    let o = render(&cfg, &["--frames", "0-3"]);
+    let (_, err) = text(&o);
     assert!(err.contains("before output.start_number"), "{err}");
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    // A path of 9e8 s at 1000 fps is too long to render whole, but
+    // `--frames` may pick from it.
+    let long = ["--set", "path.fps=1000", "--set", "path.keyframes[2].t=9e8"];
+    let o = render(&cfg, &long);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("spans 900000000001 frames") && err.contains("--frames"),
+        "{err}"
+    );
+    let picked: Vec<&str> = long.iter().copied().chain(["--frames", "1-2"]).collect();
+    ok(&render(&cfg, &picked));
+    assert!(out.join("small.0001.exr").exists());
 }
 
 #[test]
