@@ -58,7 +58,7 @@ echo "2/3 training runs" >&2
 "$gen" bench configs/table1.yaml --levels 6,8,10 --threads 1,2 --algorithms fast --runs 3 \
   >/dev/null 2>&1
 # The default flight's frames with the eye inside leaves (3.7 s on), which
-# run a build of the band loop of their own (src/fast/eye.rs): untrained,
+# run a build of the band loop of their own (crates/cloudslice-render/src/fast/eye.rs): untrained,
 # PGO would lay it out as cold code.
 # (Its timing files go beside the counts, not among them: llvm-profdata
 # reads every file of "$data".)

@@ -22,8 +22,8 @@ import subprocess
 import sys
 
 # A frame with the eye inside leaves runs `render_band_v3_eye` instead
-# (src/fast/eye.rs): PHASES_SYMBOL=cloudslice::fast::render_band_v3_eye.
-SYMBOL = os.environ.get("PHASES_SYMBOL", "cloudslice::fast::render_band_v3")
+# (crates/cloudslice-render/src/fast/eye.rs): PHASES_SYMBOL=cloudslice_render::fast::render_band_v3_eye.
+SYMBOL = os.environ.get("PHASES_SYMBOL", "cloudslice_render::fast::render_band_v3")
 
 
 def samples(data):

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every check of cloudslice: installs what the tests need when it is
 # missing (ffmpeg/ffprobe for the video tests, openexr's exrheader for the
-# EXR reader check), then rustfmt, clippy, rustdoc and the whole test suite in release
+# EXR reader check), then rustfmt, clippy, rustdoc and the whole test suite (both
+# crates of the workspace: cloudslice and crates/cloudslice-render) in release
 # mode (the renderer tests are heavy in debug builds).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,14 +22,14 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
-cargo fmt --check
-cargo clippy --release --all-targets -- -D warnings
+cargo fmt --all --check
+cargo clippy --workspace --release --all-targets -- -D warnings
 # Every public item documented, every doc link resolving.
-RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --quiet
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 set +e
-cargo test --release 2>&1 | tee "$log"
+cargo test --workspace --release 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
 # One closing line over every test binary.

@@ -226,7 +226,7 @@ pub fn memory_probe() -> f64 {
 /// the next address, and each load waits for the last.
 fn probe_cycle(n: usize) -> Vec<u32> {
     let mut next: Vec<u32> = (0..n as u32).collect();
-    let mut random = crate::xorshift(0x9e37_79b9_7f4a_7c15);
+    let mut random = cloudslice_render::xorshift(0x9e37_79b9_7f4a_7c15);
     for i in (1..n).rev() {
         // A partner `j < i` (never `i` itself) is what makes the
         // permutation a single cycle.

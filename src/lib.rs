@@ -2,51 +2,25 @@
 //! spheres, by β/α-slice ray classification (Ostroushko & Belous), streamed
 //! as frame sequences. `SPEC.md` sections are cited throughout.
 //!
-//! The modules follow the pipeline: [`model`] (the cloud), [`camera`]
-//! (frames of reference and projection), [`scene`] (what a frame renders),
-//! [`fast`] and [`classic`] (the two algorithms: classification and
-//! intersection), [`composite`] (hits and compositing), [`render`] (one
-//! interface over both); [`lanes`] holds the fast renderer's per-run SIMD
-//! tests.
+//! The renderers are the crate `cloudslice-render`, re-exported here under
+//! their module names: [`model`] (the cloud), [`camera`] (frames of
+//! reference and projection), [`scene`] (what a frame renders), [`fast`]
+//! and [`classic`] (the two algorithms: classification and intersection),
+//! [`composite`] (hits and compositing), [`render`] (one interface over
+//! both), [`lanes`] (the fast renderer's per-run SIMD tests). This crate
+//! adds what turns frames into sequences: [`config`], [`path`] (the flight
+//! path), [`pipeline`], [`output`], [`timing`], [`mod@bench`] and the [`cli`].
 #![warn(missing_docs)]
 
+pub use cloudslice_render::{camera, classic, composite, fast, lanes, model, render, scene};
+
 pub mod bench;
-pub mod camera;
-pub mod classic;
 pub mod cli;
-pub mod composite;
 pub mod config;
 pub mod cpu;
-pub mod fast;
 pub mod frames;
-pub mod lanes;
-pub mod model;
 pub mod output;
 pub mod path;
 pub mod pipeline;
-pub mod render;
-pub mod scene;
 pub mod stdout;
 pub mod timing;
-
-/// A xorshift64 generator seeded with `state` (non-zero): a fixed,
-/// portable sequence of `u64` (the bench's memory probe, the unit tests).
-pub(crate) fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
-    move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state
-    }
-}
-
-/// Helpers of the unit tests.
-#[cfg(test)]
-mod test_rng {
-    /// Uniform numbers in [0, 1) from [`crate::xorshift`] seeded `seed`:
-    /// its top 53 bits over 2⁵³.
-    pub fn unit_numbers(seed: u64) -> impl FnMut() -> f64 {
-        let mut bits = crate::xorshift(seed);
-        move || (bits() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}

@@ -90,7 +90,7 @@ use target::*;
 /// The switch of a change under trial: code being measured reads it
 /// (once per band, or per leaf) and takes the new way when it is on;
 /// `cloudslice bench --trial-pairs N` flips it frame by frame and prints
-/// the ratio ([`crate::bench::BenchArgs::trial_pairs`]). Off outside a
+/// the ratio (`cloudslice`'s `bench::BenchArgs::trial_pairs`). Off outside a
 /// trial; nothing in a landed change reads it (a trial ends by keeping
 /// one way), so that it never changes an image.
 pub static TRIAL: AtomicBool = AtomicBool::new(false);
@@ -721,13 +721,9 @@ mod tests {
     /// batch shows here (dropping each batch's last hit fails it).
     #[test]
     fn batched_leaves_render_the_classic_image() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
-        let text = std::fs::read_to_string(path).unwrap();
         for level in [8, 6] {
-            let sets = [format!("cloud.levels={level}")];
-            let cfg = crate::config::parse(&text, "table1.yaml", &sets).unwrap();
-            let scene = cfg.scene();
-            let frame = scene.frame(cfg.camera_pose(), 0.0);
+            let (scene, pose) = crate::scene::Scene::table1(level, 800, 600);
+            let frame = scene.frame(pose, 0.0);
             let (fast, stats) = render(&frame, FastOptions::default());
             let mut classic = FrameBuffer::new(0, 0);
             let classic_stats =

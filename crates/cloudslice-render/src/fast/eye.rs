@@ -184,27 +184,23 @@ impl EyeLeaves {
 mod tests {
     use super::*;
 
-    /// The default flight 3.7 s in, the eye inside many leaves: the walk
+    /// Table1's cloud seen from its centre, the eye inside many leaves
+    /// (the bench's `eye` scenes; the default flight's frames 111–113 are
+    /// such frames): the walk
     /// finds exactly the leaves of entry bound 0 that the descent would
     /// queue, as a visit of every node of the tree finds them, walking a
     /// small part of the tree, and gives them in the queue's order (sun
     /// cosine at entry 0 not increasing: the least goes in last and comes
     /// out first), each keyed to be culled behind a front saturated at 0.
-    /// In table1's frame the eye is outside the cloud: none, and nothing
-    /// walked. (That the order and the cull keep the image is
+    /// In table1's own frame the eye is outside the cloud: none, and
+    /// nothing walked. (That the order and the cull keep the image is
     /// `tests/agreement.rs`' `eye_inside_many_leaf_spheres`; queued in
     /// the reverse order, it fails.)
     #[test]
     fn the_walk_finds_every_leaf_holding_the_eye() {
-        let sets = [
-            "image.width=160".to_string(),
-            "image.height=120".to_string(),
-        ];
-        let cfg = crate::config::parse(crate::config::DEFAULT_YAML, "default", &sets).unwrap();
-        let path = crate::path::FlightPath::new(&cfg.path, &cfg.camera).unwrap();
-        let scene = cfg.scene();
-        let t = 3.7;
-        let frame = scene.frame(path.pose_at(t), t);
+        let (scene, table1_pose) = crate::scene::Scene::table1(8, 160, 120);
+        let inside = crate::camera::CameraPose::from_attitude(glam::DVec3::ZERO, 30.0, 10.0, 0.0);
+        let frame = scene.frame(inside, 0.0);
         let angle = queued_leaf_angle(&frame.scene.projection);
         let (eye, tested) = EyeLeaves::find(&frame, angle);
         let mut want = Vec::new();
@@ -225,7 +221,7 @@ mod tests {
             }
         }
         want.sort_unstable();
-        assert!(want.len() >= 10, "{} leaves hold the eye", want.len());
+        assert!(want.len() >= 5, "{} leaves hold the eye", want.len());
         assert_eq!(eye.members, want);
         assert!(!eye.is_empty());
         assert!(
@@ -255,11 +251,7 @@ mod tests {
         };
         assert_eq!(tied.key_of(want[0].0, want[0].1, 0.0), 0.0);
 
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
-        let text = std::fs::read_to_string(path).unwrap();
-        let cfg = crate::config::parse(&text, "table1.yaml", &[]).unwrap();
-        let scene = cfg.scene();
-        let frame = scene.frame(cfg.camera_pose(), 0.0);
+        let frame = scene.frame(table1_pose, 0.0);
         let (eye, tested) = EyeLeaves::find(&frame, angle);
         assert!(eye.is_empty() && tested == 0);
     }

@@ -229,14 +229,7 @@ pub(crate) fn pull_each<T: Send, S>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Table1 at level 6, 200 × 150.
-    fn small_table1() -> crate::config::Config {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
-        let text = std::fs::read_to_string(path).unwrap();
-        let sets = ["cloud.levels=6", "image.width=200", "image.height=150"].map(String::from);
-        crate::config::parse(&text, "table1.yaml", &sets).unwrap()
-    }
+    use crate::scene::Scene;
 
     /// Every way a frame's threads are made up renders the same image: the
     /// caller with the pool, the pool alone while another caller holds the
@@ -244,9 +237,9 @@ mod tests {
     /// panic left the turn poisoned; for both algorithms.
     #[test]
     fn every_make_up_of_threads_renders_one_image() {
-        let cfg = small_table1();
-        let scene = cfg.scene();
-        let frame = scene.frame(cfg.camera_pose(), 0.0);
+        // Table1 at level 6, 200 × 150.
+        let (scene, pose) = Scene::table1(6, 200, 150);
+        let frame = scene.frame(pose, 0.0);
         for algorithm in [Algorithm::Fast, Algorithm::Classic] {
             let renderer = Renderer::new(algorithm, 2).unwrap();
             assert_eq!(renderer.threads(), 2);
@@ -283,9 +276,9 @@ mod tests {
     /// the lone render's image.
     #[test]
     fn clones_render_at_the_same_time() {
-        let cfg = small_table1();
-        let scene = cfg.scene();
-        let frame = scene.frame(cfg.camera_pose(), 0.0);
+        // Table1 at level 6, 200 × 150.
+        let (scene, pose) = Scene::table1(6, 200, 150);
+        let frame = scene.frame(pose, 0.0);
         let renderer = Renderer::new(Algorithm::Fast, 2).unwrap();
         let (want, _) = renderer.render(&frame);
         std::thread::scope(|s| {

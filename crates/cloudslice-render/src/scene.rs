@@ -1,7 +1,7 @@
 //! What one frame renders: the clouds, the camera, the medium and the light,
 //! and the per-frame setup both renderers share (SPEC sections 1–4).
 
-use crate::camera::{CameraPose, Projection};
+use crate::camera::{CameraPose, Projection, ProjectionKind};
 use crate::model::{CloudGenerator, CloudSpec, Sphere};
 use glam::DVec3;
 
@@ -119,6 +119,38 @@ impl Scene {
             shading,
             options,
         }
+    }
+
+    /// The benchmark scene of SPEC section 6 (the seed's Table 1) with the
+    /// cloud at `levels` and the image `width`×`height`, and its camera: a
+    /// pinhole of 60° across at (0, 0, −2800) looking north at the cloud
+    /// of radius 1000 m at the origin (visibility 100 m, seed 1, the
+    /// model's other fields at their defaults, default shading, early
+    /// exit at 0.2). It is the scene `configs/table1.yaml` gives, field
+    /// by field (`cloudslice`'s `tests/table1_scene.rs`); this crate's
+    /// tests render it, as they cannot read configs.
+    pub fn table1(levels: u32, width: u32, height: u32) -> (Scene, CameraPose) {
+        let projection = Projection::new(ProjectionKind::Pinhole, width, height, 60.0, None);
+        let cloud = CloudSpec {
+            center: DVec3::ZERO,
+            radius: 1000.0,
+            levels,
+            child_scale: 0.58,
+            jitter_deg: 45.0,
+            flatten: 0.5,
+            seed: 1,
+            visibility: 100.0,
+            wind: DVec3::ZERO,
+            evolution: 0.0,
+        };
+        let scene = Scene::new(
+            projection,
+            vec![cloud],
+            Shading::default(),
+            RenderOptions::default(),
+        );
+        let pose = CameraPose::from_attitude(DVec3::new(0.0, 0.0, -2800.0), 0.0, 0.0, 0.0);
+        (scene, pose)
     }
 
     /// Prepares one frame at time `t` seen from `pose`.
@@ -304,15 +336,14 @@ impl std::ops::AddAssign for RenderStats {
 
 #[cfg(test)]
 mod tests {
+    use super::Scene;
+
     /// `radius_by_level` is, bit for bit, the radius of the spheres the
     /// tree generates at each level (down the first and the last child).
     #[test]
     fn radius_by_level_is_the_trees() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/table1.yaml");
-        let text = std::fs::read_to_string(path).unwrap();
-        let cfg = crate::config::parse(&text, "table1.yaml", &[]).unwrap();
-        let scene = cfg.scene();
-        let frame = scene.frame(cfg.camera_pose(), 0.0);
+        let (scene, pose) = Scene::table1(8, 800, 600);
+        let frame = scene.frame(pose, 0.0);
         let cloud = &frame.clouds[0];
         for pick in [0, 4] {
             let mut s = cloud.root;
