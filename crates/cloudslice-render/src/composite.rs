@@ -512,9 +512,19 @@ pub fn sort_by_rank(list: &mut [Hit]) -> bool {
 #[inline(always)]
 fn rank_sort<const N: usize>(list: &mut [Hit]) -> bool {
     let n = list.len();
+    // The entries, +∞ past the list. Written as a test of each index
+    // against `n`, not as a zip over the list: built for a CPU with
+    // AVX-512 (`target-cpu=native` on Zen 5), the zip became a masked
+    // gather and a masked store to the stack, from which the compares'
+    // broadcasts could not forward; so it loads them into registers
+    // (AMD EPYC Zen 5, interleaved, 30 rounds, fastest frames: table1
+    // level 6 0.93–0.95, level 8 0.95–0.96, 1920×1080 0.96, level 10
+    // even; session 29).
     let mut entry = [f64::INFINITY; N];
-    for (e, h) in entry.iter_mut().zip(list.iter()) {
-        *e = h.entry;
+    for (i, e) in entry.iter_mut().enumerate() {
+        if i < n {
+            *e = list[i].entry;
+        }
     }
     // place[i] = #{j : entry[j] < entry[i]}, in lanes as wide as the
     // entries' so that the compares vectorise (N / 4 AVX registers a row).
