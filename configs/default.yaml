@@ -29,8 +29,8 @@ render:
 # The default flight of `cloudslice render` (issue 3): 6 s at 30 fps that
 # approaches the cloud, flies through it and out the other side. The cloud
 # drifts with the wind and billows (`evolution`). 181 frames at 800x600,
-# level 8: about 35 s on a 2-core machine (EXR + video), well inside two
-# minutes.
+# level 8: about 8 s on the 2-core AMD EPYC Zen 5 of session 29 (EXR +
+# video; 35 s on the Intel machine of session 2), well inside two minutes.
 path:
   fps: 30
   keyframes:
