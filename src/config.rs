@@ -1759,10 +1759,10 @@ mod tests {
         );
         let cfg = parse(&text, "test.yaml", &[]).unwrap();
         assert_eq!(cfg.output.name.unwrap(), format!("{brackets}\"{brackets}"));
+        assert_eq!(cfg.output.dir.unwrap(), format!("{brackets}'{brackets}"));
         // An apostrophe inside a plain scalar opens no quote.
         let text = format!("output:\n  codec: it's\n  dir: '{brackets}'\n");
         assert!(parse(&text, "test.yaml", &[]).is_ok());
-        assert_eq!(cfg.output.dir.unwrap(), format!("{brackets}'{brackets}"));
     }
 
     /// The frames digest follows what decides the pixels and nothing else.

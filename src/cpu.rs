@@ -6,11 +6,11 @@
 pub use cloudslice_render::cpu::{has_x86_64_v3, Isa};
 
 /// The `-C target-cpu` this crate was compiled for, as `build.rs` read it
-/// from cargo's flags: `native (znver3)` under the repository's
+/// from cargo's flags: `native (znver5)` under the repository's
 /// `.cargo/config.toml` (what `native` meant on the building host),
-/// `default` when no target CPU was given (generic x86-64). The whole
-/// crate's code is compiled for it, the baseline build of the hot loops
-/// included; the x86-64-v3 build adds its features on top (BENCHMARKS.md
+/// `default` when no target CPU was given (generic x86-64). Both crates
+/// of the workspace are compiled for it (the flags are the workspace's),
+/// the renderers' baseline build of the hot loops included; the x86-64-v3 build adds its features on top (BENCHMARKS.md
 /// "Session 21" for what the target CPU is worth).
 pub const TARGET_CPU: &str = env!("CLOUDSLICE_TARGET_CPU");
 
